@@ -1,0 +1,37 @@
+"""Controller specs on the command line: ``pd``, ``onnx:PATH`` (more arrive with their issues)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from sim.pd import PDReplay
+from sim.rollout import Controller
+
+
+class ControllerSpecError(ValueError):
+    pass
+
+
+def _onnx(arg: str) -> Controller:
+    from rl.pbhc_onnx import OnnxPolicy
+
+    if not arg:
+        raise ControllerSpecError("onnx needs a path: --controller onnx:PATH/model.onnx")
+    return OnnxPolicy(arg)
+
+
+def _pd(arg: str) -> Controller:
+    if arg:
+        raise ControllerSpecError(f"pd takes no argument, got {arg!r}")
+    return PDReplay()
+
+
+REGISTRY: dict[str, Callable[[str], Controller]] = {"pd": _pd, "onnx": _onnx}
+
+
+def make_controller(spec: str) -> Controller:
+    """Build a fresh controller from ``NAME`` or ``NAME:ARG``."""
+    name, _, arg = spec.partition(":")
+    if name not in REGISTRY:
+        raise ControllerSpecError(f"unknown controller {spec!r}; known: {', '.join(sorted(REGISTRY))}")
+    return REGISTRY[name](arg)

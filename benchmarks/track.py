@@ -1,0 +1,109 @@
+"""``kungfubot track MOTION --controller SPEC``: roll out, score, print a table, write JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.controllers import make_controller
+from motion.format import RobotMotion
+from motion.io import load_motion
+from motion.metrics import METRIC_KEYS, tracking_metrics
+from sim.rollout import rollout
+
+UNITS = {
+    "E_g_mpbpe_mm": "mm",
+    "E_mpbpe_mm": "mm",
+    "E_mpjpe_mrad": "1e-3 rad",
+    "E_mpjve": "1e-3 rad/step",
+    "E_mpbve": "mm/step",
+    "E_mpbae": "mm/step^2",
+    "E_contact": "fraction",
+    "elr": "ratio",
+}
+
+
+def track(
+    motion: RobotMotion,
+    controller_spec: str,
+    seeds: int = 1,
+    init_dof_noise: float = 0.0,
+    progress: bool = False,
+    motion_label: str | None = None,
+) -> dict:
+    """Roll the controller out once per seed and return the JSON-ready result."""
+    rollouts = []
+    for seed in range(seeds):
+        controller = make_controller(controller_spec)
+        traj = rollout(controller, motion, seed=seed, init_dof_noise=init_dof_noise, progress=progress)
+        metrics = tracking_metrics(traj.achieved, traj.reference)
+        rollouts.append(
+            {
+                "seed": seed,
+                "fell": traj.fell,
+                "elr": traj.elr,
+                "frames": metrics.frames,
+                "reference_frames": traj.reference.num_frames,
+                "metrics": metrics.as_dict(),
+                "stats": traj.stats,
+            }
+        )
+    keys = [*METRIC_KEYS, "elr"]
+
+    def column(key: str) -> np.ndarray:
+        return np.array([r["elr"] if key == "elr" else r["metrics"][key] for r in rollouts], dtype=float)
+
+    return {
+        "motion": motion_label or motion.name,
+        "controller": controller_spec,
+        "fps": motion.fps,
+        "init_dof_noise": init_dof_noise,
+        "rollouts": rollouts,
+        "fell_fraction": float(np.mean([r["fell"] for r in rollouts])),
+        "mean": {k: float(np.mean(column(k))) for k in keys},
+        "std": {k: float(np.std(column(k))) for k in keys},
+    }
+
+
+def format_table(result: dict) -> str:
+    lines = [
+        f"motion {result['motion']}  controller {result['controller']}  "
+        f"rollouts {len(result['rollouts'])}  fell {sum(r['fell'] for r in result['rollouts'])}",
+        f"{'metric':<14}{'mean':>12}{'std':>10}  unit",
+    ]
+    for key in [*METRIC_KEYS, "elr"]:
+        lines.append(f"{key:<14}{result['mean'][key]:>12.3f}{result['std'][key]:>10.3f}  {UNITS[key]}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="kungfubot track", description=__doc__)
+    parser.add_argument("motion", help="motion file (.npz, .pkl, .csv) or built-in motion name")
+    parser.add_argument("--controller", default="pd", help="pd | onnx:PATH")
+    parser.add_argument("--seeds", type=int, default=1, help="rollouts, seeds 0..N-1")
+    parser.add_argument(
+        "--init-noise",
+        type=float,
+        default=0.02,
+        help="uniform +- rad perturbation of the initial joints, drawn per seed "
+        "(the world is otherwise deterministic; 0 makes all seeds identical)",
+    )
+    parser.add_argument("--json", type=Path, help="write the full result here")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    motion = load_motion(args.motion)
+    result = track(motion, args.controller, args.seeds, args.init_noise, progress=not args.quiet, motion_label=args.motion)
+    print(format_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""The G1's low-level command and the measured state, both in the config's joint order."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Command:
+    """Per joint target position, velocity, PD gains and feed-forward torque.
+
+    The motor applies ``tau = kp (q - q_meas) + kd (dq - dq_meas) + tau``, clipped to the
+    effort limit. A PD replay sets q/kp/kd, a torque controller sets tau (kp = kd = 0).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau: np.ndarray
+
+    @classmethod
+    def position(cls, q: np.ndarray, kp: np.ndarray, kd: np.ndarray) -> Command:
+        zeros = np.zeros_like(q)
+        return cls(q=q, dq=zeros, kp=kp, kd=kd, tau=zeros.copy())
+
+    @classmethod
+    def torque(cls, tau: np.ndarray) -> Command:
+        zeros = np.zeros_like(tau)
+        return cls(q=zeros, dq=zeros, kp=zeros, kd=zeros, tau=tau)
+
+    def check(self, num_dof: int) -> None:
+        for name in ("q", "dq", "kp", "kd", "tau"):
+            value = getattr(self, name)
+            if np.shape(value) != (num_dof,):
+                raise ValueError(f"Command.{name} must have shape ({num_dof},), got {np.shape(value)}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"Command.{name} holds a non-finite value: {value}")
+
+
+@dataclass
+class State:
+    """What the robot's sensors report, plus the contact read-out of the simulator.
+
+    root_quat wxyz; root_lin_vel world frame; root_ang_vel_local in the pelvis frame (as an
+    IMU measures it); projected_gravity = gravity direction in the pelvis frame.
+    """
+
+    time: float
+    root_pos: np.ndarray
+    root_quat: np.ndarray
+    root_lin_vel: np.ndarray
+    root_ang_vel_local: np.ndarray
+    dof_pos: np.ndarray
+    dof_vel: np.ndarray
+    projected_gravity: np.ndarray
+    foot_contact: np.ndarray
+    foot_force: np.ndarray
+    torso_quat: np.ndarray

@@ -1,0 +1,266 @@
+"""The G1 MuJoCo world, built from the same URDF and config as the Pinocchio model.
+
+The only module that knows MuJoCo. It compiles the URDF (wrists locked by
+``RobotConfig.urdf_text``), puts a free joint on the pelvis, gives every hinge the
+config's armature, turns the meshes into visuals only, adds the simplified collision set
+of ``assets/g1.toml`` (foot boxes and a few capsules that touch only the floor), and one
+torque motor per joint. The G1 low-level command is applied as
+``tau = clip(kp (q* - q) + kd (dq* - dq) + tau_ff, +-effort)``, recomputed at every
+physics substep.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from motion.config import RobotConfig, load_robot_config
+from motion.rotations import rotate_inverse
+from sim.command import Command, State
+
+FLOOR_CONTYPE = 1  # floor collides with robot geoms (conaffinity 1); robot geoms never with each other
+VISUAL_GROUP, COLLISION_GROUP = 1, 3
+
+
+@dataclass
+class WorldConfig:
+    """Physical parameters of one world. Domain randomisation samples these fields.
+
+    ``friction_scale`` multiplies the floor friction, ``added_base_mass`` [kg] is added to
+    the pelvis, ``kp_scale`` / ``kd_scale`` scale the command gains, ``push`` is an
+    optional external force schedule on the pelvis (see ``Push``).
+    """
+
+    physics_hz: int | None = None  # None: the config's value
+    control_hz: int | None = None
+    friction_scale: float = 1.0
+    added_base_mass: float = 0.0
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
+    pushes: list[Push] = field(default_factory=list)
+
+
+@dataclass
+class Push:
+    """A constant world-frame force [N] on the pelvis from ``start`` for ``duration`` seconds."""
+
+    start: float
+    duration: float
+    force: tuple[float, float, float]
+
+
+def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
+    root = ET.fromstring(config.urdf_text())
+    extension = ET.SubElement(root, "mujoco")
+    ET.SubElement(
+        extension,
+        "compiler",
+        meshdir=str(config.mesh_dir),
+        strippath="true",
+        discardvisual="false",
+        fusestatic="false",
+        balanceinertia="false",
+    )
+    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    spec.modelname = "g1_23dof"
+    physics_hz = world.physics_hz or config.physics_hz
+    spec.option.timestep = 1.0 / physics_hz
+
+    pelvis = spec.body(config.root_body)
+    pelvis.add_freejoint(name="floating_base")
+    pelvis.mass += world.added_base_mass
+
+    for joint in spec.joints:
+        if joint.type == mujoco.mjtJoint.mjJNT_HINGE:
+            joint.armature = config.armature
+
+    for geom in spec.geoms:  # URDF meshes (visual and collision copies) become visuals only
+        geom.contype, geom.conaffinity, geom.group = 0, 0, VISUAL_GROUP
+
+    friction = config.friction * world.friction_scale
+    for box in config.collision_boxes:
+        spec.body(box.body).add_geom(
+            name=f"{box.body}_collision",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(box.half_size),
+            pos=list(box.pos),
+            contype=0,
+            conaffinity=FLOOR_CONTYPE,
+            group=COLLISION_GROUP,
+            friction=[friction, 0.005, 0.0001],
+        )
+    for k, cap in enumerate(config.collision_capsules):
+        spec.body(cap.body).add_geom(
+            name=f"{cap.body}_capsule{k}",
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[cap.radius, 0, 0],
+            fromto=list(cap.fromto),
+            contype=0,
+            conaffinity=FLOOR_CONTYPE,
+            group=COLLISION_GROUP,
+            friction=[friction, 0.005, 0.0001],
+        )
+
+    world_body = spec.worldbody
+    world_body.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        contype=FLOOR_CONTYPE,
+        conaffinity=0,
+        friction=[friction, 0.005, 0.0001],
+        rgba=[0.55, 0.6, 0.65, 1.0],
+    )
+    world_body.add_light(pos=[0, 0, 4], dir=[0, 0, -1])
+
+    effort = config.effort_limit
+    for i, name in enumerate(config.joint_names):
+        act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.ctrllimited = True
+        act.ctrlrange = [-effort[i], effort[i]]
+    return spec
+
+
+class World:
+    """One simulated G1 with the low-level command interface, in the config's joint order."""
+
+    def __init__(self, config: RobotConfig | None = None, world_config: WorldConfig | None = None):
+        self.config = config or load_robot_config()
+        self.world_config = world_config or WorldConfig()
+        self.spec = build_spec(self.config, self.world_config)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.physics_hz = round(1.0 / self.model.opt.timestep)
+        self.control_hz = self.world_config.control_hz or self.config.control_hz
+        if self.physics_hz % self.control_hz:
+            raise ValueError(f"physics rate {self.physics_hz} Hz is not a multiple of control {self.control_hz} Hz")
+        self.substeps = self.physics_hz // self.control_hz
+        self.control_dt = 1.0 / self.control_hz
+
+        joints = [self.model.joint(n) for n in self.config.joint_names]
+        self.qpos_idx = np.array([j.qposadr[0] for j in joints])
+        self.dof_idx = np.array([j.dofadr[0] for j in joints])
+        self.actuator_idx = np.array([self.model.actuator(n).id for n in self.config.joint_names])
+        self.pelvis_id = self.model.body(self.config.root_body).id
+        self.torso_id = self.model.body(self.config.torso_body).id
+        self.body_ids = {name: self.model.body(name).id for name in self.config.metric_bodies}
+        self.floor_geom = self.model.geom("floor").id
+        self.foot_body_ids = np.array([self.model.body(b).id for b in self.config.feet_bodies])
+        self.effort_limit = self.config.effort_limit
+        self.kp_scale, self.kd_scale = self.world_config.kp_scale, self.world_config.kd_scale
+        self.last_torque = np.zeros(self.config.num_dof)
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def mass(self) -> float:
+        return float(self.model.body_subtreemass[0])
+
+    def reset(
+        self,
+        root_pos: np.ndarray,
+        root_quat: np.ndarray,
+        dof_pos: np.ndarray,
+        root_lin_vel: np.ndarray | None = None,
+        root_ang_vel: np.ndarray | None = None,
+        dof_vel: np.ndarray | None = None,
+    ) -> State:
+        """Place the robot; velocities are world-frame (angular converted to MuJoCo's local)."""
+        mujoco.mj_resetData(self.model, self.data)
+        d = self.data
+        d.qpos[:3] = root_pos
+        d.qpos[3:7] = np.asarray(root_quat) / np.linalg.norm(root_quat)
+        d.qpos[self.qpos_idx] = dof_pos
+        if root_lin_vel is not None:
+            d.qvel[:3] = root_lin_vel
+        if root_ang_vel is not None:
+            d.qvel[3:6] = rotate_inverse(d.qpos[3:7].copy(), np.asarray(root_ang_vel))
+        if dof_vel is not None:
+            d.qvel[self.dof_idx] = dof_vel
+        mujoco.mj_forward(self.model, d)
+        return self.state()
+
+    def joint_torque(self, command: Command) -> np.ndarray:
+        d = self.data
+        q = d.qpos[self.qpos_idx]
+        dq = d.qvel[self.dof_idx]
+        tau = (
+            command.kp * self.kp_scale * (command.q - q)
+            + command.kd * self.kd_scale * (command.dq - dq)
+            + command.tau
+        )
+        return np.clip(tau, -self.effort_limit, self.effort_limit)
+
+    def step(self, command: Command) -> State:
+        """Advance one control period, recomputing the PD torque at every physics substep."""
+        command.check(self.config.num_dof)
+        d = self.data
+        for _ in range(self.substeps):
+            tau = self.joint_torque(command)
+            d.ctrl[self.actuator_idx] = tau
+            self._apply_pushes()
+            mujoco.mj_step(self.model, d)
+        self.last_torque = tau
+        return self.state()
+
+    def _apply_pushes(self) -> None:
+        force = np.zeros(3)
+        t = self.data.time
+        for push in self.world_config.pushes:
+            if push.start <= t < push.start + push.duration:
+                force += push.force
+        self.data.xfrc_applied[self.pelvis_id, :3] = force
+
+    def foot_contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per foot (left, right): in contact with the floor, and normal force [N]."""
+        d, m = self.data, self.model
+        in_contact = np.zeros(2, dtype=bool)
+        force = np.zeros(2)
+        wrench = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if self.floor_geom not in (c.geom1, c.geom2):
+                continue
+            other = c.geom2 if c.geom1 == self.floor_geom else c.geom1
+            hits = np.flatnonzero(self.foot_body_ids == m.geom_bodyid[other])
+            if hits.size:
+                mujoco.mj_contactForce(m, d, i, wrench)
+                in_contact[hits[0]] = True
+                force[hits[0]] += wrench[0]
+        return in_contact, force
+
+    def state(self) -> State:
+        d = self.data
+        quat = d.qpos[3:7].copy()
+        contact, force = self.foot_contacts()
+        return State(
+            time=float(d.time),
+            root_pos=d.qpos[:3].copy(),
+            root_quat=quat,
+            root_lin_vel=d.qvel[:3].copy(),
+            root_ang_vel_local=d.qvel[3:6].copy(),
+            dof_pos=d.qpos[self.qpos_idx].copy(),
+            dof_vel=d.qvel[self.dof_idx].copy(),
+            projected_gravity=rotate_inverse(quat, np.array([0.0, 0.0, -1.0])),
+            foot_contact=contact,
+            foot_force=force,
+            torso_quat=d.xquat[self.torso_id].copy(),
+        )
+
+    def body_positions(self) -> np.ndarray:
+        """World positions (24, 3) of the metric bodies, in config order."""
+        return self.data.xpos[list(self.body_ids.values())].copy()
+
+    def has_fallen(self, state: State) -> bool:
+        """PBHC's gravity termination on the root, plus a pelvis height floor."""
+        g = state.projected_gravity
+        return bool(
+            abs(g[0]) > self.config.fall_gravity_xy
+            or abs(g[1]) > self.config.fall_gravity_xy
+            or state.root_pos[2] < self.config.fall_min_pelvis_height
+        )

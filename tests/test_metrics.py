@@ -1,0 +1,65 @@
+"""Metrics on analytic cases."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from motion.builtin import make_builtin
+from motion.metrics import METRIC_KEYS, tracking_metrics
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return make_builtin("slow_squat").slice(0, 120)
+
+
+def test_identical_motion_scores_zero(reference):
+    m = tracking_metrics(reference, reference)
+    for key in METRIC_KEYS:
+        assert m.values[key] == pytest.approx(0.0, abs=1e-9), key
+    assert m.elr == 1.0
+
+
+def test_one_centimetre_offset_reads_ten_mm_global_zero_local(reference):
+    shifted = replace(reference, root_pos=reference.root_pos + np.array([0.006, 0.0, 0.008]))
+    m = tracking_metrics(shifted, reference)
+    assert m.values["E_g_mpbpe_mm"] == pytest.approx(10.0, abs=1e-9)
+    assert m.values["E_mpbpe_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert m.values["E_mpbve"] == pytest.approx(0.0, abs=1e-9)
+    assert m.values["E_mpbae"] == pytest.approx(0.0, abs=1e-9)
+    assert m.values["E_mpjpe_mrad"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_constant_joint_offset_reads_its_norm(reference):
+    offset = np.linspace(-0.02, 0.02, 23)
+    moved = replace(reference, dof_pos=reference.dof_pos + offset)
+    m = tracking_metrics(moved, reference)
+    assert m.values["E_mpjpe_mrad"] == pytest.approx(1000 * np.linalg.norm(offset), rel=1e-12)
+    assert m.values["E_mpjve"] == pytest.approx(0.0, abs=1e-9)  # a constant offset has no velocity error
+    assert m.values["E_mpbpe_mm"] > 0.0
+
+
+def test_linear_drift_reads_as_velocity_error(reference):
+    """Root drifting 1 mm per step: velocity error 1 mm/step, acceleration error 0."""
+    drift = np.arange(reference.num_frames)[:, None] * np.array([0.001, 0.0, 0.0])
+    moved = replace(reference, root_pos=reference.root_pos + drift)
+    m = tracking_metrics(moved, reference)
+    assert m.values["E_mpbve"] == pytest.approx(1.0, abs=1e-9)
+    assert m.values["E_mpbae"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_contact_error_and_elr_over_survived_frames(reference):
+    n = 60
+    achieved = reference.slice(0, n)
+    achieved = replace(achieved, contact_mask=achieved.contact_mask.copy())
+    achieved.contact_mask[:30, 0] = 1.0 - achieved.contact_mask[:30, 0]  # 30 of 120 foot-frames wrong
+    m = tracking_metrics(achieved, reference)
+    assert m.elr == pytest.approx(0.5)
+    assert m.frames == n
+    assert m.values["E_contact"] == pytest.approx(30 / (2 * n))
+
+
+def test_frame_rate_mismatch_is_refused(reference):
+    with pytest.raises(ValueError, match="frame rate"):
+        tracking_metrics(reference.resample(25.0), reference)

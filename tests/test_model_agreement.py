@@ -1,0 +1,78 @@
+"""Pinocchio and MuJoCo are two independent builds of one robot: they must agree."""
+
+import numpy as np
+import pytest
+
+from motion import rotations
+from motion.robot import RobotModel
+from sim.world import World
+
+
+@pytest.fixture(scope="module")
+def models():
+    return RobotModel(), World()
+
+
+def test_total_mass_agrees_and_matches_urdf(models):
+    robot, world = models
+    assert robot.mass == pytest.approx(world.mass, abs=1e-9)
+    assert robot.mass == pytest.approx(33.34, abs=0.01)
+
+
+def test_joint_order_and_dofs(models):
+    robot, world = models
+    assert robot.model.nq == 30 and robot.model.nv == 29
+    assert world.model.nq == 30 and world.model.nv == 29
+    names = [world.model.joint(int(world.model.dof_jntid[i])).name for i in world.dof_idx]
+    assert tuple(names) == robot.joint_names
+    assert robot.joint_names[0] == "left_hip_pitch_joint" and robot.joint_names[-1] == "right_elbow_joint"
+    assert not any("wrist" in n for n in robot.joint_names)
+
+
+def test_armature_is_shared(models):
+    robot, world = models
+    np.testing.assert_allclose(world.model.dof_armature[world.dof_idx], robot.config.armature)
+    np.testing.assert_allclose(robot.model.armature[robot.idx_v], robot.config.armature)
+    np.testing.assert_allclose(world.model.dof_armature[:6], 0.0)
+
+
+def test_all_metric_bodies_agree_at_random_configurations(models):
+    robot, world = models
+    rng = np.random.default_rng(7)
+    cfg = robot.config
+    assert len(cfg.metric_bodies) == 24
+    for _ in range(20):
+        dof = rng.uniform(cfg.dof_lower, cfg.dof_upper)
+        root_pos = rng.normal(scale=2.0, size=3)
+        root_quat = rotations.normalize(rng.normal(size=4))
+        world.reset(root_pos, root_quat, dof)
+        mj_pos = world.body_positions()
+        pin_pos = robot.body_positions(root_pos, root_quat, dof)
+        assert np.abs(mj_pos - pin_pos).max() <= 1e-9
+
+
+def test_mass_matrix_agrees_including_armature(models):
+    """Same inertia in both: joint-space mass matrices match (armature on the diagonal)."""
+    import mujoco
+    import pinocchio as pin
+
+    robot, world = models
+    rng = np.random.default_rng(3)
+    cfg = robot.config
+    dof = rng.uniform(cfg.dof_lower, cfg.dof_upper) * 0.5
+    root_quat = rotations.normalize(rng.normal(size=4))
+    world.reset(np.zeros(3), root_quat, dof)
+    full = np.zeros((world.model.nv, world.model.nv))
+    mujoco.mj_fullM(world.model, world.data, full)
+    q = robot.configuration(np.zeros(3), root_quat, dof)
+    mass_pin = pin.crba(robot.model, robot.data, q)
+    mass_pin = np.triu(mass_pin) + np.triu(mass_pin, 1).T
+    # MuJoCo's free joint: linear velocity in world, angular in body; Pinocchio's both in body.
+    rot = rotations.to_matrix(root_quat)
+    jac = np.eye(29)
+    jac[:3, :3] = rot.T  # v_pin_lin = R^T v_mj_lin
+    mass_mj_in_pin = np.linalg.inv(jac).T @ full @ np.linalg.inv(jac)
+    order = np.r_[np.arange(6), world.dof_idx]
+    mass_mj_in_pin = mass_mj_in_pin[np.ix_(order, order)]
+    pin_order = np.r_[np.arange(6), robot.idx_v]
+    np.testing.assert_allclose(mass_mj_in_pin, mass_pin[np.ix_(pin_order, pin_order)], atol=1e-9)

@@ -1,0 +1,91 @@
+"""The MuJoCo world from physics: command law, momentum, standing contact forces."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from motion.config import load_robot_config
+from sim.command import Command
+from sim.world import Push, World, WorldConfig
+
+CFG = load_robot_config()
+
+
+def test_command_law_and_effort_clipping():
+    world = World()
+    rng = np.random.default_rng(0)
+    world.reset(np.array([0, 0, 0.8]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    q, dq = world.data.qpos[world.qpos_idx].copy(), world.data.qvel[world.dof_idx].copy()
+    cmd = Command(
+        q=q + rng.normal(scale=0.05, size=23),
+        dq=rng.normal(scale=0.5, size=23),
+        kp=CFG.kp,
+        kd=CFG.kd,
+        tau=rng.normal(scale=1.0, size=23),
+    )
+    expected = CFG.kp * (cmd.q - q) + CFG.kd * (cmd.dq - dq) + cmd.tau
+    np.testing.assert_allclose(world.joint_torque(cmd), expected, atol=1e-12)
+    big = Command.torque(np.full(23, 1e4))
+    np.testing.assert_allclose(world.joint_torque(big), CFG.effort_limit)
+    with pytest.raises(ValueError, match="non-finite"):
+        world.step(Command.torque(np.full(23, np.nan)))
+
+
+def test_effort_limits_come_from_urdf_and_gains_from_config():
+    i = CFG.joint_names.index
+    assert CFG.effort_limit[i("left_ankle_pitch_joint")] == 35.0  # URDF, not PBHC's 50
+    assert CFG.effort_limit[i("waist_roll_joint")] == 35.0
+    assert CFG.effort_limit[i("left_knee_joint")] == 139.0
+    assert (CFG.kp[i("left_knee_joint")], CFG.kd[i("left_knee_joint")]) == (150.0, 4.0)
+    assert (CFG.kp[i("waist_yaw_joint")], CFG.kd[i("waist_yaw_joint")]) == (400.0, 5.0)
+    assert CFG.default_dof_pos[i("right_shoulder_roll_joint")] == -0.2
+
+
+def test_push_changes_momentum_by_impulse():
+    """Zero gravity, no contact: the pelvis push's impulse F*T is all the momentum the robot
+    gains (Newton's second law on the whole body). Joint PD holds the pose: the residual,
+    ~1e-4 relative, is the O(dt) error of the Euler step while limbs move inside the body."""
+    push = Push(start=0.0, duration=0.2, force=(40.0, -20.0, 10.0))
+    world = World(world_config=WorldConfig(pushes=[push]))
+    world.model.opt.gravity[:] = 0.0
+    world.reset(np.array([0, 0, 3.0]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    hold = Command.position(CFG.default_dof_pos.copy(), CFG.kp, CFG.kd)
+    for _ in range(20):  # 0.4 s
+        world.step(hold)
+    mujoco.mj_forward(world.model, world.data)  # positions of the new state for subtree_linvel
+    mujoco.mj_subtreeVel(world.model, world.data)
+    momentum = world.mass * world.data.subtree_linvel[0]
+    np.testing.assert_allclose(momentum, np.array(push.force) * push.duration, rtol=1e-3)
+
+
+def test_standing_contact_forces_sum_to_weight():
+    """Stiff PD stance (ankles stiffer than the toppling stiffness m g h; 1 kHz physics so
+    the explicit PD loop stays stable at 6x gains): after settling, the floor carries the
+    robot's weight through the two foot boxes and nothing else."""
+    world = World(world_config=WorldConfig(physics_hz=1000, kp_scale=6.0, kd_scale=3.0))
+    world.reset(np.array([0, 0, 0.785]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    cmd = Command.position(CFG.default_dof_pos.copy(), CFG.kp, CFG.kd)
+    forces = []
+    for k in range(150):  # 3 s
+        state = world.step(cmd)
+        if k >= 100:
+            forces.append(state.foot_force.sum())
+    weight = world.mass * 9.81
+    assert np.all(state.foot_contact)
+    assert not world.has_fallen(state)
+    assert np.mean(forces) == pytest.approx(weight, rel=0.01)
+
+
+def test_plain_pd_stance_topples():
+    """With the config gains the ankles (2 x 40 N m/rad) are softer than m g h ~ 230 N m/rad:
+    holding the default pose by PD alone is an unstable inverted pendulum."""
+    world = World()
+    world.reset(np.array([0, 0, 0.785]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    cmd = Command.position(CFG.default_dof_pos.copy(), CFG.kp, CFG.kd)
+    fell = False
+    for _ in range(250):
+        state = world.step(cmd)
+        if world.has_fallen(state):
+            fell = True
+            break
+    assert fell
