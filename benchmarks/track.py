@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.controllers import make_controller
-from motion.format import RobotMotion
+from benchmarks.controllers import ControllerSpecError, make_controller
+from motion.format import MotionValidationError, RobotMotion
 from motion.io import load_motion
 from motion.metrics import METRIC_KEYS, tracking_metrics
 from sim.rollout import rollout
@@ -95,8 +95,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the full result here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    motion = load_motion(args.motion)
-    result = track(motion, args.controller, args.seeds, args.init_noise, progress=not args.quiet, motion_label=args.motion)
+    try:
+        motion = load_motion(args.motion)
+        result = track(
+            motion,
+            args.controller,
+            args.seeds,
+            args.init_noise,
+            progress=not args.quiet,
+            motion_label=args.motion,
+        )
+    except (ControllerSpecError, MotionValidationError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

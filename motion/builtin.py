@@ -134,7 +134,9 @@ def pin_stance_feet(
             for k in anchored:
                 err_se3 = targets[k].actInv(data.oMf[feet[k]])
                 err = pin.log6(err_se3).vector
-                jac = pin.Jlog6(err_se3) @ pin.getFrameJacobian(model, data, feet[k], pin.ReferenceFrame.LOCAL)
+                jac = pin.Jlog6(err_se3) @ pin.getFrameJacobian(
+                    model, data, feet[k], pin.ReferenceFrame.LOCAL
+                )
                 rows.append(jac[:, legs])
                 errs.append(err)
             jac = np.vstack(rows)
@@ -199,7 +201,9 @@ def horse_stance_punch() -> ClipSpec:
         keys.append(Keyframe(t + 1.1, guard))
         t += 1.1
     keys.append(Keyframe(t + 1.5, {}))
-    return ClipSpec("horse_stance_punch", "easy", "Horse stance with four alternating straight punches.", keys)
+    return ClipSpec(
+        "horse_stance_punch", "easy", "Horse stance with four alternating straight punches.", keys
+    )
 
 
 def slow_squat() -> ClipSpec:
@@ -235,7 +239,9 @@ def front_kick() -> ClipSpec:
         Keyframe(3.9, stand_left),
         Keyframe(5.4, {}),
     ]
-    return ClipSpec("front_kick", "medium", "Weight shift onto the left leg, a right front kick, and back.", keys)
+    return ClipSpec(
+        "front_kick", "medium", "Weight shift onto the left leg, a right front kick, and back.", keys
+    )
 
 
 BUILTIN_CLIPS = {spec().name: spec for spec in (horse_stance_punch, slow_squat, front_kick)}

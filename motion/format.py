@@ -214,7 +214,10 @@ def validate_motion(m: RobotMotion, source: str = "<RobotMotion>") -> None:
             f"[{cfg.dof_lower[j]:.4f}, {cfg.dof_upper[j]:.4f}]",
         )
     if ((m.contact_mask < 0) | (m.contact_mask > 1)).any():
-        fail("contact_mask", f"frame {_first_bad_frame((m.contact_mask < 0) | (m.contact_mask > 1))}: values must lie in [0, 1]")
+        fail(
+            "contact_mask",
+            f"frame {_first_bad_frame((m.contact_mask < 0) | (m.contact_mask > 1))}: values must lie in [0, 1]",
+        )
 
 
 def normalized_quat(q: np.ndarray) -> np.ndarray:

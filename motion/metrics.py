@@ -80,7 +80,9 @@ def tracking_metrics(
 ) -> TrackingMetrics:
     """The paper's metrics of ``achieved`` against ``reference`` (same fps, achieved may be shorter)."""
     if abs(achieved.fps - reference.fps) > 1e-9:
-        raise ValueError(f"metrics need one frame rate: achieved {achieved.fps} fps, reference {reference.fps} fps")
+        raise ValueError(
+            f"metrics need one frame rate: achieved {achieved.fps} fps, reference {reference.fps} fps"
+        )
     if achieved.num_frames > reference.num_frames:
         raise ValueError(f"achieved has {achieved.num_frames} frames, reference only {reference.num_frames}")
     robot = robot or default_robot()

@@ -22,9 +22,7 @@ class RobotModel:
 
     def __init__(self, config: RobotConfig | None = None):
         self.config = config or load_robot_config()
-        self.model: pin.Model = pin.buildModelFromXML(
-            self.config.urdf_text(), pin.JointModelFreeFlyer()
-        )
+        self.model: pin.Model = pin.buildModelFromXML(self.config.urdf_text(), pin.JointModelFreeFlyer())
         self.data: pin.Data = self.model.createData()
         self.joint_names = self.config.joint_names
         self.num_dof = len(self.joint_names)
@@ -57,7 +55,11 @@ class RobotModel:
         return q
 
     def body_poses(
-        self, root_pos: np.ndarray, root_quat: np.ndarray, dof_pos: np.ndarray, bodies: tuple[str, ...] | None = None
+        self,
+        root_pos: np.ndarray,
+        root_quat: np.ndarray,
+        dof_pos: np.ndarray,
+        bodies: tuple[str, ...] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """World positions (T, B, 3) and rotation matrices (T, B, 3, 3) of ``bodies``.
 

@@ -55,7 +55,9 @@ class OnnxPolicy:
         self.num_dof = cfg.num_dof
         expected = self._term_dims_total() * (1 + HISTORY)
         if self.obs_dim != expected:
-            raise ValueError(f"{path}: policy expects {self.obs_dim} observations, PBHC layout gives {expected}")
+            raise ValueError(
+                f"{path}: policy expects {self.obs_dim} observations, PBHC layout gives {expected}"
+            )
         self.path = path
 
     def _term_dims_total(self) -> int:

@@ -32,12 +32,17 @@ class Command:
         return cls(q=zeros, dq=zeros, kp=zeros, kd=zeros, tau=tau)
 
     def check(self, num_dof: int) -> None:
-        for name in ("q", "dq", "kp", "kd", "tau"):
-            value = getattr(self, name)
-            if np.shape(value) != (num_dof,):
-                raise ValueError(f"Command.{name} must have shape ({num_dof},), got {np.shape(value)}")
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"Command.{name} holds a non-finite value: {value}")
+        fields = (self.q, self.dq, self.kp, self.kd, self.tau)
+        if any(np.shape(v) != (num_dof,) for v in fields):
+            shapes = {n: np.shape(v) for n, v in zip(("q", "dq", "kp", "kd", "tau"), fields, strict=True)}
+            raise ValueError(f"every Command field must have shape ({num_dof},), got {shapes}")
+        if not np.isfinite(np.concatenate(fields)).all():
+            bad = [
+                n
+                for n, v in zip(("q", "dq", "kp", "kd", "tau"), fields, strict=True)
+                if not np.isfinite(v).all()
+            ]
+            raise ValueError(f"Command holds a non-finite value in {bad}")
 
 
 @dataclass

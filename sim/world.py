@@ -82,6 +82,20 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
 
     friction = config.friction * world.friction_scale
     for box in config.collision_boxes:
+        if box.body in config.feet_bodies:  # touch sensor volume: the foot box plus 5 mm
+            spec.body(box.body).add_site(
+                name=f"{box.body}_sole",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[h + 0.005 for h in box.half_size],
+                pos=list(box.pos),
+                group=COLLISION_GROUP,
+            )
+            spec.add_sensor(
+                name=f"{box.body}_touch",
+                type=mujoco.mjtSensor.mjSENS_TOUCH,
+                objtype=mujoco.mjtObj.mjOBJ_SITE,
+                objname=f"{box.body}_sole",
+            )
         spec.body(box.body).add_geom(
             name=f"{box.body}_collision",
             type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -116,11 +130,17 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
     )
     world_body.add_light(pos=[0, 0, 4], dir=[0, 0, -1])
 
+    # One affine actuator per joint computes the G1 motor law inside every mj_step:
+    # force = gain * ctrl + b0 + b1 q + b2 dq with gain = kp, ctrl = q*, b0 = kd dq* + tau,
+    # b1 = -kp, b2 = -kd, clipped by forcerange to the effort limit.
     effort = config.effort_limit
     for i, name in enumerate(config.joint_names):
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.ctrllimited = True
-        act.ctrlrange = [-effort[i], effort[i]]
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.ctrllimited = False
+        act.forcelimited = True
+        act.forcerange = [-effort[i], effort[i]]
     return spec
 
 
@@ -136,7 +156,9 @@ class World:
         self.physics_hz = round(1.0 / self.model.opt.timestep)
         self.control_hz = self.world_config.control_hz or self.config.control_hz
         if self.physics_hz % self.control_hz:
-            raise ValueError(f"physics rate {self.physics_hz} Hz is not a multiple of control {self.control_hz} Hz")
+            raise ValueError(
+                f"physics rate {self.physics_hz} Hz is not a multiple of control {self.control_hz} Hz"
+            )
         self.substeps = self.physics_hz // self.control_hz
         self.control_dt = 1.0 / self.control_hz
 
@@ -149,6 +171,9 @@ class World:
         self.body_ids = {name: self.model.body(name).id for name in self.config.metric_bodies}
         self.floor_geom = self.model.geom("floor").id
         self.foot_body_ids = np.array([self.model.body(b).id for b in self.config.feet_bodies])
+        self.foot_sensor_adr = np.array(
+            [self.model.sensor(f"{b}_touch").adr[0] for b in self.config.feet_bodies]
+        )
         self.effort_limit = self.config.effort_limit
         self.kp_scale, self.kd_scale = self.world_config.kp_scale, self.world_config.kd_scale
         self.last_torque = np.zeros(self.config.num_dof)
@@ -186,6 +211,7 @@ class World:
         return self.state()
 
     def joint_torque(self, command: Command) -> np.ndarray:
+        """The motor law at the current state (what the actuators apply in the next substep)."""
         d = self.data
         q = d.qpos[self.qpos_idx]
         dq = d.qvel[self.dof_idx]
@@ -196,16 +222,29 @@ class World:
         )
         return np.clip(tau, -self.effort_limit, self.effort_limit)
 
-    def step(self, command: Command) -> State:
-        """Advance one control period, recomputing the PD torque at every physics substep."""
+    def apply(self, command: Command) -> None:
+        """Load the command into the actuators; MuJoCo re-evaluates it at every substep."""
         command.check(self.config.num_dof)
+        kp = command.kp * self.kp_scale
+        kd = command.kd * self.kd_scale
+        act = self.actuator_idx
+        self.model.actuator_gainprm[act, 0] = kp
+        self.model.actuator_biasprm[act, 0] = kd * command.dq + command.tau
+        self.model.actuator_biasprm[act, 1] = -kp
+        self.model.actuator_biasprm[act, 2] = -kd
+        self.data.ctrl[act] = command.q
+
+    def step(self, command: Command) -> State:
+        """Advance one control period; the PD torque is recomputed at every physics substep."""
+        self.apply(command)
         d = self.data
-        for _ in range(self.substeps):
-            tau = self.joint_torque(command)
-            d.ctrl[self.actuator_idx] = tau
-            self._apply_pushes()
-            mujoco.mj_step(self.model, d)
-        self.last_torque = tau
+        if self.world_config.pushes:
+            for _ in range(self.substeps):
+                self._apply_pushes()
+                mujoco.mj_step(self.model, d)
+        else:
+            mujoco.mj_step(self.model, d, self.substeps)
+        self.last_torque = d.actuator_force[self.actuator_idx].copy()
         return self.state()
 
     def _apply_pushes(self) -> None:
@@ -217,36 +256,27 @@ class World:
         self.data.xfrc_applied[self.pelvis_id, :3] = force
 
     def foot_contacts(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per foot (left, right): in contact with the floor, and normal force [N]."""
-        d, m = self.data, self.model
-        in_contact = np.zeros(2, dtype=bool)
-        force = np.zeros(2)
-        wrench = np.zeros(6)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if self.floor_geom not in (c.geom1, c.geom2):
-                continue
-            other = c.geom2 if c.geom1 == self.floor_geom else c.geom1
-            hits = np.flatnonzero(self.foot_body_ids == m.geom_bodyid[other])
-            if hits.size:
-                mujoco.mj_contactForce(m, d, i, wrench)
-                in_contact[hits[0]] = True
-                force[hits[0]] += wrench[0]
-        return in_contact, force
+        """Per foot (left, right): in contact with the floor, and normal force [N].
+
+        Read from a MuJoCo touch sensor on a site enclosing each foot box (the sum of the
+        normal forces of the contacts inside it); a foot is in contact when it carries load.
+        """
+        force = self.data.sensordata[self.foot_sensor_adr].copy()
+        return force > 0.0, force
 
     def state(self) -> State:
         d = self.data
-        quat = d.qpos[3:7].copy()
         contact, force = self.foot_contacts()
         return State(
             time=float(d.time),
             root_pos=d.qpos[:3].copy(),
-            root_quat=quat,
+            root_quat=d.qpos[3:7].copy(),
             root_lin_vel=d.qvel[:3].copy(),
             root_ang_vel_local=d.qvel[3:6].copy(),
-            dof_pos=d.qpos[self.qpos_idx].copy(),
-            dof_vel=d.qvel[self.dof_idx].copy(),
-            projected_gravity=rotate_inverse(quat, np.array([0.0, 0.0, -1.0])),
+            dof_pos=d.qpos[self.qpos_idx],
+            dof_vel=d.qvel[self.dof_idx],
+            # gravity direction in the pelvis frame: R^T (0, 0, -1) = -(third row of R)
+            projected_gravity=-d.xmat[self.pelvis_id, 6:9].copy(),
             foot_contact=contact,
             foot_force=force,
             torso_quat=d.xquat[self.torso_id].copy(),

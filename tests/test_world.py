@@ -25,8 +25,16 @@ def test_command_law_and_effort_clipping():
     )
     expected = CFG.kp * (cmd.q - q) + CFG.kd * (cmd.dq - dq) + cmd.tau
     np.testing.assert_allclose(world.joint_torque(cmd), expected, atol=1e-12)
+    # MuJoCo's actuators evaluate the same law (it is what they apply in every substep)
+    world.apply(cmd)
+    mujoco.mj_forward(world.model, world.data)
+    np.testing.assert_allclose(world.data.actuator_force[world.actuator_idx], expected, atol=1e-9)
+    np.testing.assert_allclose(world.data.qfrc_actuator[world.dof_idx], expected, atol=1e-9)
     big = Command.torque(np.full(23, 1e4))
     np.testing.assert_allclose(world.joint_torque(big), CFG.effort_limit)
+    world.apply(big)
+    mujoco.mj_forward(world.model, world.data)
+    np.testing.assert_allclose(world.data.actuator_force[world.actuator_idx], CFG.effort_limit, atol=1e-9)
     with pytest.raises(ValueError, match="non-finite"):
         world.step(Command.torque(np.full(23, np.nan)))
 
@@ -89,3 +97,21 @@ def test_plain_pd_stance_topples():
             fell = True
             break
     assert fell
+
+
+def test_foot_touch_sensors_equal_contact_normal_forces():
+    world = World()
+    world.reset(np.array([0, 0, 0.79]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    cmd = Command.position(CFG.default_dof_pos.copy(), CFG.kp, CFG.kd)
+    for _ in range(5):
+        state = world.step(cmd)
+    expected = np.zeros(2)
+    wrench = np.zeros(6)
+    feet = list(world.foot_body_ids)
+    for i in range(world.data.ncon):
+        body = world.model.geom_bodyid[world.data.contact[i].geom2]
+        if body in feet:
+            mujoco.mj_contactForce(world.model, world.data, i, wrench)
+            expected[feet.index(body)] += wrench[0]
+    assert np.all(expected > 100.0)
+    np.testing.assert_allclose(state.foot_force, expected, rtol=1e-9)

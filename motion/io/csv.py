@@ -1,0 +1,168 @@
+"""Retargeted-motion CSV files (LAFAN1_Retargeting_Dataset G1, BeyondMimic).
+
+Layout: no header, one row per frame, comma-separated::
+
+    root_x, root_y, root_z, qx, qy, qz, qw, joint_1, ..., joint_K
+
+with the root quaternion **xyzw** and K = 29 (the G1's full URDF order: left leg 6, right
+leg 6, waist 3, left arm shoulder pitch/roll/yaw, elbow, wrist roll/pitch/yaw, right arm
+likewise) or K = 23 (already in ``assets/g1.toml`` order). 29-DoF rows are mapped to our
+23 joints by dropping the 6 wrist joints.
+
+The files carry neither a frame rate (pass ``fps``; these datasets are 30 fps) nor foot
+contacts: ``read_csv`` sets ``contact_mask`` to zeros unless the caller supplies one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from motion import rotations
+from motion.config import load_robot_config
+from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
+
+__all__ = ["G1_29DOF_JOINT_NAMES", "ROOT_COLUMNS", "read_csv", "write_csv"]
+
+ROOT_COLUMNS = ("root_x", "root_y", "root_z", "root_qx", "root_qy", "root_qz", "root_qw")
+
+G1_29DOF_JOINT_NAMES = (
+    "left_hip_pitch_joint", "left_hip_roll_joint", "left_hip_yaw_joint",
+    "left_knee_joint", "left_ankle_pitch_joint", "left_ankle_roll_joint",
+    "right_hip_pitch_joint", "right_hip_roll_joint", "right_hip_yaw_joint",
+    "right_knee_joint", "right_ankle_pitch_joint", "right_ankle_roll_joint",
+    "waist_yaw_joint", "waist_roll_joint", "waist_pitch_joint",
+    "left_shoulder_pitch_joint", "left_shoulder_roll_joint", "left_shoulder_yaw_joint",
+    "left_elbow_joint",
+    "left_wrist_roll_joint", "left_wrist_pitch_joint", "left_wrist_yaw_joint",
+    "right_shoulder_pitch_joint", "right_shoulder_roll_joint", "right_shoulder_yaw_joint",
+    "right_elbow_joint",
+    "right_wrist_roll_joint", "right_wrist_pitch_joint", "right_wrist_yaw_joint",
+)  # fmt: skip
+
+
+def _column_names(num_dof: int) -> tuple[str, ...]:
+    joints = G1_29DOF_JOINT_NAMES if num_dof == 29 else load_robot_config().joint_names
+    return ROOT_COLUMNS + tuple(joints)
+
+
+def _indices_29_to_23() -> np.ndarray:
+    """Positions of our 23 joints inside a 29-DoF row's joint block."""
+    names = load_robot_config().joint_names
+    return np.array([G1_29DOF_JOINT_NAMES.index(n) for n in names])
+
+
+def read_csv(
+    path: str | Path,
+    fps: float = 30.0,
+    *,
+    contact_mask: np.ndarray | None = None,
+    name: str | None = None,
+) -> RobotMotion:
+    """Read a retargeted-motion CSV (see the module docstring) into a validated RobotMotion.
+
+    ``fps``: the file's frame rate (not stored in the file). ``contact_mask``: optional
+    (T, 2) foot contacts; zeros when omitted (``meta['contact_mask'] = 'none'``). Blank
+    lines are skipped. The root quaternion is renormalised when its norm is within
+    ``QUAT_NORM_TOL`` of 1. Errors name the file, the row (1-based line), the frame and
+    the column.
+    """
+    path = Path(path)
+    cfg = load_robot_config()
+    valid_widths = {len(ROOT_COLUMNS) + cfg.num_dof: cfg.num_dof, len(ROOT_COLUMNS) + 29: 29}
+    rows: list[list[float]] = []
+    width = None
+    num_dof = None
+    columns: tuple[str, ...] = ()
+    with open(path, encoding="utf-8", newline="") as f:
+        for line_no, line in enumerate(f, start=1):
+            text = line.strip()
+            if not text:
+                continue
+            frame = len(rows)
+            cells = text.split(",")
+            if width is None:
+                if len(cells) not in valid_widths:
+                    raise MotionValidationError(
+                        f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns; expected "
+                        f"{len(ROOT_COLUMNS) + cfg.num_dof} (root xyz, quat xyzw, 23 joints) or "
+                        f"{len(ROOT_COLUMNS) + 29} (root xyz, quat xyzw, 29 G1 joints)"
+                    )
+                width = len(cells)
+                num_dof = valid_widths[width]
+                columns = _column_names(num_dof)
+            elif len(cells) != width:
+                raise MotionValidationError(
+                    f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns, "
+                    f"earlier rows have {width}"
+                )
+            values = []
+            for col, cell in enumerate(cells):
+                try:
+                    values.append(float(cell))
+                except ValueError:
+                    hint = " (this layout has no header row)" if frame == 0 else ""
+                    raise MotionValidationError(
+                        f"{path}: row {line_no} (frame {frame}), column {col + 1} ({columns[col]}): "
+                        f"non-numeric value {cell.strip()!r}{hint}"
+                    ) from None
+            rows.append(values)
+    if not rows:
+        raise MotionValidationError(f"{path}: no frames (the file is empty)")
+    data = np.array(rows, dtype=np.float64)
+    root_pos = data[:, 0:3]
+    quat = rotations.xyzw_to_wxyz(data[:, 3:7])
+    norm = np.linalg.norm(quat, axis=1, keepdims=True)
+    if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
+        quat = quat / norm
+    dof = data[:, 7:]
+    meta: dict = {"source_format": "csv", "csv_dof": num_dof}
+    if num_dof == 29:
+        dof = dof[:, _indices_29_to_23()]
+    if contact_mask is None:
+        contact = np.zeros((len(data), 2))
+        meta["contact_mask"] = "none"
+    else:
+        contact = np.asarray(contact_mask, dtype=np.float64)
+    motion = RobotMotion(
+        fps=float(fps),
+        root_pos=np.ascontiguousarray(root_pos),
+        root_quat=quat,
+        dof_pos=np.ascontiguousarray(dof),
+        contact_mask=contact,
+        joint_names=cfg.joint_names,
+        name=name or path.stem,
+        meta=meta,
+    )
+    return motion.validate(str(path))
+
+
+def write_csv(motion: RobotMotion, path: str | Path, dof: int = 23) -> Path:
+    """Write ``motion`` in the CSV layout; ``dof=29`` writes the G1 URDF order, wrists 0.
+
+    Values are written with ``repr`` (shortest string that round-trips a float64), so
+    ``read_csv(write_csv(m))`` reproduces the arrays exactly (up to quaternion
+    renormalisation, a few ulp). fps and the contact mask are not stored.
+    """
+    if dof not in (23, 29):
+        raise ValueError(f"dof must be 23 or 29, got {dof}")
+    path = Path(path)
+    motion.validate(str(path))
+    joints = np.asarray(motion.dof_pos, dtype=np.float64)
+    if dof == 29:
+        full = np.zeros((motion.num_frames, 29))
+        full[:, _indices_29_to_23()] = joints
+        joints = full
+    data = np.concatenate(
+        [
+            np.asarray(motion.root_pos, dtype=np.float64),
+            rotations.wxyz_to_xyzw(np.asarray(motion.root_quat, dtype=np.float64)),
+            joints,
+        ],
+        axis=1,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "".join(",".join(map(repr, row)) + "\n" for row in data.tolist())
+    path.write_text(text, encoding="utf-8")
+    return path

@@ -1,0 +1,73 @@
+"""The commands users run: kungfubot motion import / info, track --json, perf."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from benchmarks.cli import main
+from motion.format import RobotMotion
+
+
+def test_motion_import_and_info(shared_data, tmp_path, capsys):
+    out = tmp_path / "horse.npz"
+    assert (
+        main(
+            [
+                "motion",
+                "import",
+                str(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    motion = RobotMotion.load(out)
+    assert motion.num_frames == 210 and motion.fps == 30.0
+    assert main(["motion", "info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "210 frames @ 30 fps" in text and "valid: yes" in text
+
+
+def test_motion_info_reports_invalid_file(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    assert main(["motion", "info", str(bad)]) == 1
+    assert "bad.npz" in capsys.readouterr().err
+
+
+def test_track_builtin_writes_the_json_contract(tmp_path):
+    out = tmp_path / "r.json"
+    assert (
+        main(["track", "slow_squat", "--controller", "pd", "--seeds", "2", "--json", str(out), "--quiet"])
+        == 0
+    )
+    result = json.loads(out.read_text())
+    assert result["motion"] == "slow_squat" and result["controller"] == "pd"
+    assert len(result["rollouts"]) == 2
+    keys = {"E_g_mpbpe_mm", "E_mpbpe_mm", "E_mpjpe_mrad", "E_mpjve", "E_mpbve", "E_mpbae", "E_contact"}
+    for r in result["rollouts"]:
+        assert {"seed", "fell", "elr", "metrics"} <= set(r)
+        assert set(r["metrics"]) == keys
+    assert keys <= set(result["mean"]) and keys <= set(result["std"])
+
+
+def test_unknown_controller_is_a_clear_error():
+    from benchmarks.controllers import ControllerSpecError, make_controller
+
+    with pytest.raises(ControllerSpecError, match="known: onnx, pd"):
+        make_controller("magic")
+    with pytest.raises(FileNotFoundError, match="missing.onnx"):
+        make_controller("onnx:missing.onnx")
+
+
+def test_console_script_runs_perf():
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks", "perf", "--steps", "50", "--repeats", "1"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "ratio (ours / bare)" in done.stdout

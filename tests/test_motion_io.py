@@ -1,0 +1,540 @@
+"""motion.io: npz / PBHC pickle / CSV readers and writers, and their error messages."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import sys
+import types
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import motion.io as mio
+from motion import rotations
+from motion.config import load_robot_config
+from motion.format import MotionValidationError, RobotMotion
+from motion.io import (
+    MotionNotFoundError,
+    UnsafePickleError,
+    load_motion,
+    read_csv,
+    read_pbhc,
+    read_pbhc_arrays,
+    save_motion,
+    write_csv,
+    write_pbhc,
+)
+from motion.io.csv import G1_29DOF_JOINT_NAMES
+from motion.io.pbhc import pose_aa_from_motion, safe_load_pickle
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+PBHC_DIR = SHARED_DATA / "pbhc_motions"
+needs_pbhc = pytest.mark.skipif(not PBHC_DIR.is_dir(), reason=f"{PBHC_DIR} absent")
+
+CFG = load_robot_config()
+T = 24
+
+
+def make_motion(seed: int = 0, n: int = T) -> RobotMotion:
+    rng = np.random.default_rng(seed)
+    lo, hi = CFG.dof_lower, CFG.dof_upper
+    return RobotMotion(
+        fps=30.0,
+        root_pos=rng.normal(size=(n, 3)) + [0.0, 0.0, 0.8],
+        root_quat=rotations.normalize(rng.normal(size=(n, 4))),
+        dof_pos=lo + (hi - lo) * rng.uniform(0.05, 0.95, size=(n, CFG.num_dof)),
+        contact_mask=rng.integers(0, 2, size=(n, 2)).astype(float),
+        name="synthetic",
+        meta={"origin": "test", "n": n},
+    )
+
+
+def assert_same(a: RobotMotion, b: RobotMotion, quat_atol: float = 0.0) -> None:
+    assert a.fps == b.fps
+    assert np.array_equal(a.root_pos, b.root_pos)
+    assert np.array_equal(a.dof_pos, b.dof_pos)
+    assert np.array_equal(a.contact_mask, b.contact_mask)
+    if quat_atol:
+        np.testing.assert_allclose(a.root_quat, b.root_quat, rtol=0, atol=quat_atol)
+    else:
+        assert np.array_equal(a.root_quat, b.root_quat)
+    assert tuple(a.joint_names) == tuple(b.joint_names)
+
+
+def raw_npz(path: Path, **overrides) -> Path:
+    """An .npz written without validation (RobotMotion.save would refuse bad data)."""
+    m = make_motion()
+    fields = dict(
+        fps=np.float64(m.fps),
+        root_pos=m.root_pos,
+        root_quat=m.root_quat,
+        dof_pos=m.dof_pos,
+        contact_mask=m.contact_mask,
+    )
+    fields.update(overrides)
+    np.savez(path, **fields)
+    return path
+
+
+# ------------------------------------------------------------------------------------------
+# npz
+# ------------------------------------------------------------------------------------------
+
+
+def test_npz_round_trip_lossless(tmp_path):
+    m = make_motion()
+    p = save_motion(m, tmp_path / "m.npz")
+    back = load_motion(p)
+    assert_same(m, back)
+    assert back.name == "synthetic" and back.meta == m.meta
+    p2 = save_motion(back, tmp_path / "m2.npz")
+    assert_same(back, load_motion(str(p2)))
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        ("nan", ["dof_pos", "frame 5", "non-finite"]),
+        ("shape", ["root_pos", "shape"]),
+        ("quat", ["root_quat", "frame 7", "norm"]),
+        ("fps0", ["fps", "> 0"]),
+        ("fpsneg", ["fps", "> 0"]),
+        ("limit", ["dof_pos", "frame 4", CFG.joint_names[3], "outside"]),
+    ],
+)
+def test_npz_bad_inputs_name_file_field_frame(tmp_path, override, expected):
+    m = make_motion()
+    if override == "nan":
+        dof = m.dof_pos.copy()
+        dof[5, 2] = np.nan
+        kw = {"dof_pos": dof}
+    elif override == "shape":
+        kw = {"root_pos": m.root_pos[:, :2]}
+    elif override == "quat":
+        q = m.root_quat.copy()
+        q[7] *= 1.1
+        kw = {"root_quat": q}
+    elif override == "fps0":
+        kw = {"fps": np.float64(0.0)}
+    elif override == "fpsneg":
+        kw = {"fps": np.float64(-30.0)}
+    else:
+        dof = m.dof_pos.copy()
+        dof[4, 3] = CFG.dof_upper[3] + 0.01
+        kw = {"dof_pos": dof}
+    p = raw_npz(tmp_path / f"bad_{override}.npz", **kw)
+    with pytest.raises(MotionValidationError) as err:
+        load_motion(p)
+    msg = str(err.value)
+    assert f"bad_{override}.npz" in msg
+    for part in expected:
+        assert part in msg, msg
+
+
+def test_joint_within_tolerance_is_accepted(tmp_path):
+    m = make_motion()
+    dof = m.dof_pos.copy()
+    dof[0, 0] = CFG.dof_upper[0] + 5e-4  # validation admits 1e-3 rad
+    p = raw_npz(tmp_path / "tol.npz", dof_pos=dof)
+    assert load_motion(p).dof_pos[0, 0] == dof[0, 0]  # kept, not clipped
+
+
+# ------------------------------------------------------------------------------------------
+# built-in names, dispatch
+# ------------------------------------------------------------------------------------------
+
+
+def test_builtin_name_lookup_and_unknown_name(tmp_path, monkeypatch):
+    (tmp_path / "motions").mkdir()
+    make_motion().save(tmp_path / "motions" / "wave.npz")
+    monkeypatch.setattr(mio, "assets_dir", lambda: tmp_path)
+    assert load_motion("wave").num_frames == T
+    assert load_motion("wave.npz").num_frames == T
+    with pytest.raises(MotionNotFoundError) as err:
+        load_motion("no_such_motion")
+    assert "no_such_motion" in str(err.value) and "wave" in str(err.value)
+    with pytest.raises(MotionNotFoundError, match="missing.pkl"):
+        load_motion(tmp_path / "missing.pkl")
+
+
+def test_unknown_extension(tmp_path):
+    p = tmp_path / "m.txt"
+    p.write_text("x")
+    with pytest.raises(MotionValidationError, match=r"m\.txt.*extension"):
+        load_motion(p)
+    with pytest.raises(MotionValidationError, match="extension"):
+        save_motion(make_motion(), tmp_path / "m.bvh")
+
+
+# ------------------------------------------------------------------------------------------
+# CSV
+# ------------------------------------------------------------------------------------------
+
+
+def _csv_values(path: Path) -> np.ndarray:
+    return np.array([[float(v) for v in line.split(",")] for line in path.read_text().splitlines()])
+
+
+def test_csv_round_trip_lossless(tmp_path):
+    m = make_motion()
+    p1 = write_csv(m, tmp_path / "a.csv")
+    back = read_csv(p1, fps=30.0)
+    assert back.num_frames == T and back.fps == 30.0
+    assert back.meta["csv_dof"] == 23 and not back.contact_mask.any()
+    assert np.array_equal(back.root_pos, m.root_pos) and np.array_equal(back.dof_pos, m.dof_pos)
+    np.testing.assert_allclose(back.root_quat, m.root_quat, rtol=0, atol=1e-15)
+    p2 = write_csv(back, tmp_path / "b.csv")
+    a, b = _csv_values(p1), _csv_values(p2)
+    assert a.shape == (T, 7 + 23)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+    assert np.array_equal(np.delete(a, range(3, 7), axis=1), np.delete(b, range(3, 7), axis=1))
+    # quaternion columns are x y z w
+    assert np.array_equal(a[:, 3:7], rotations.wxyz_to_xyzw(m.root_quat))
+
+
+def test_csv_29_columns_map_to_23(tmp_path):
+    m = make_motion()
+    idx = [G1_29DOF_JOINT_NAMES.index(n) for n in CFG.joint_names]
+    joints29 = np.full((T, 29), 0.123)  # wrists get a recognisable value, then are dropped
+    joints29[:, idx] = m.dof_pos
+    data = np.concatenate([m.root_pos, rotations.wxyz_to_xyzw(m.root_quat), joints29], axis=1)
+    p = tmp_path / "g1_29.csv"
+    p.write_text("".join(",".join(map(repr, row)) + "\n" for row in data.tolist()))
+    back = read_csv(p)
+    assert back.meta["csv_dof"] == 29
+    assert np.array_equal(back.dof_pos, m.dof_pos)
+    out = _csv_values(write_csv(back, tmp_path / "out29.csv", dof=29))
+    assert out.shape == (T, 36)
+    wrists = [i for i, n in enumerate(G1_29DOF_JOINT_NAMES) if "wrist" in n]
+    assert len(wrists) == 6 and not out[:, 7:][:, wrists].any()
+    assert np.array_equal(read_csv(tmp_path / "out29.csv").dof_pos, m.dof_pos)
+    with pytest.raises(ValueError, match="23 or 29"):
+        write_csv(back, tmp_path / "x.csv", dof=27)
+
+
+def test_29dof_order_is_the_urdf_order():
+    root = ET.parse(CFG.urdf_path).getroot()
+    movable = tuple(
+        j.get("name") for j in root.findall("joint") if j.get("type") in ("revolute", "continuous")
+    )
+    assert movable == G1_29DOF_JOINT_NAMES
+
+
+def test_csv_contact_mask_supplied(tmp_path):
+    m = make_motion()
+    back = read_csv(write_csv(m, tmp_path / "c.csv"), contact_mask=m.contact_mask, fps=50.0)
+    assert np.array_equal(back.contact_mask, m.contact_mask) and back.fps == 50.0
+
+
+def _write_rows(path: Path, rows: list[list[str]]) -> Path:
+    path.write_text("".join(",".join(r) + "\n" for r in rows))
+    return path
+
+
+def _good_row() -> list[str]:
+    m = make_motion(n=1)
+    vals = [*m.root_pos[0], *rotations.wxyz_to_xyzw(m.root_quat)[0], *m.dof_pos[0]]
+    return [repr(float(v)) for v in vals]
+
+
+def test_csv_wrong_column_count_names_row(tmp_path):
+    row = _good_row()
+    p = _write_rows(tmp_path / "cols.csv", [row, row, row[:-1]])
+    with pytest.raises(MotionValidationError) as err:
+        read_csv(p)
+    msg = str(err.value)
+    assert "cols.csv" in msg and "row 3" in msg and "frame 2" in msg and "29 columns" in msg
+    p = _write_rows(tmp_path / "first.csv", [row[:12]])
+    with pytest.raises(
+        MotionValidationError, match=r"first\.csv: row 1 \(frame 0\) has 12 columns; expected 30"
+    ):
+        read_csv(p)
+
+
+def test_csv_non_numeric_names_row_and_column(tmp_path):
+    row = _good_row()
+    bad = list(row)
+    bad[10] = "abc"
+    p = _write_rows(tmp_path / "text.csv", [row, bad])
+    with pytest.raises(MotionValidationError) as err:
+        read_csv(p)
+    msg = str(err.value)
+    assert "text.csv" in msg and "row 2 (frame 1)" in msg and f"column 11 ({CFG.joint_names[3]})" in msg
+    assert "'abc'" in msg
+    header = ["x"] * len(row)
+    with pytest.raises(MotionValidationError, match="no header"):
+        read_csv(_write_rows(tmp_path / "hdr.csv", [header, row]))
+
+
+def test_csv_bad_quaternion_and_empty(tmp_path):
+    row = _good_row()
+    bad = list(row)
+    bad[3:7] = ["0.0", "0.0", "0.0", "2.0"]
+    p = _write_rows(tmp_path / "quat.csv", [row, row, bad])
+    with pytest.raises(MotionValidationError, match=r"quat\.csv: field 'root_quat' frame 2"):
+        read_csv(p)
+    (tmp_path / "empty.csv").write_text("\n")
+    with pytest.raises(MotionValidationError, match=r"empty\.csv.*no frames"):
+        read_csv(tmp_path / "empty.csv")
+
+
+# ------------------------------------------------------------------------------------------
+# PBHC pickles
+# ------------------------------------------------------------------------------------------
+
+
+def test_pbhc_round_trip(tmp_path):
+    m = make_motion()
+    p = save_motion(m, tmp_path / "m.pkl")
+    back = load_motion(p)
+    assert_same(m, back, quat_atol=1e-15)
+    assert back.meta["pbhc_key"] == "synthetic" and back.name == "m"
+    arrays = read_pbhc_arrays(p)["synthetic"]
+    assert set(arrays) >= {"root_trans_offset", "root_rot", "dof", "pose_aa", "contact_mask", "fps"}
+    assert arrays["fps"] == 30.0 and arrays["pose_aa"].shape == (T, 27, 3)
+    assert np.array_equal(arrays["root_rot"], rotations.wxyz_to_xyzw(m.root_quat))
+    # writing what was read gives the same motion again
+    back2 = read_pbhc(write_pbhc(back, tmp_path / "m2.pkl"))
+    assert_same(back, back2, quat_atol=1e-15)
+
+
+def test_pbhc_multiple_motions_and_key(tmp_path):
+    a, b = make_motion(1), make_motion(2, n=10)
+    p = tmp_path / "two.pkl"
+    write_pbhc(a, tmp_path / "a.pkl", key="first")
+    write_pbhc(b, tmp_path / "b.pkl", key="dir/second")
+    both = {**safe_load_pickle(tmp_path / "a.pkl"), **safe_load_pickle(tmp_path / "b.pkl")}
+    p.write_bytes(pickle.dumps(both, protocol=4))
+    assert read_pbhc(p).num_frames == T
+    second = read_pbhc(p, key="dir/second")
+    assert second.num_frames == 10 and second.name == "second"
+    with pytest.raises(MotionValidationError, match="no motion 'third'.*first"):
+        read_pbhc(p, key="third")
+
+
+def _pbhc_dict(**overrides) -> dict:
+    m = make_motion()
+    fields = {
+        "root_trans_offset": m.root_pos.astype(np.float32),
+        "root_rot": rotations.wxyz_to_xyzw(m.root_quat).astype(np.float32),
+        "dof": m.dof_pos.astype(np.float32),
+        "contact_mask": m.contact_mask,
+        "fps": 30,
+    }
+    fields.update(overrides)
+    return {"clip": fields}
+
+
+def _dump(path: Path, obj) -> Path:
+    path.write_bytes(pickle.dumps(obj, protocol=4))
+    return path
+
+
+def test_pbhc_bad_fields(tmp_path):
+    m = make_motion()
+    cases = {
+        "shape": (_pbhc_dict(root_rot=np.zeros((T, 3))), ["root_rot", "shape"]),
+        "missing": (_pbhc_dict(dof=None), ["dof", "missing"]),
+        "quat": (
+            _pbhc_dict(root_rot=np.tile([0.0, 0.0, 0.0, 3.0], (T, 1))),
+            ["root_quat", "root_rot", "frame 0"],
+        ),
+        "fps": (_pbhc_dict(fps=0), ["fps", "> 0"]),
+    }
+    for name, (data, expected) in cases.items():
+        if data["clip"].get("dof", 0) is None:
+            del data["clip"]["dof"]
+        p = _dump(tmp_path / f"{name}.pkl", data)
+        with pytest.raises(MotionValidationError) as err:
+            read_pbhc(p)
+        msg = str(err.value)
+        assert f"{name}.pkl" in msg, msg
+        for part in expected:
+            assert part in msg, msg
+    dof = m.dof_pos.copy()
+    dof[6, 9] = CFG.dof_lower[9] - 0.02
+    p = _dump(tmp_path / "limit.pkl", _pbhc_dict(dof=dof))
+    with pytest.raises(MotionValidationError) as err:
+        read_pbhc(p)
+    assert (
+        "limit.pkl" in str(err.value) and "frame 6" in str(err.value) and CFG.joint_names[9] in str(err.value)
+    )
+    clipped = read_pbhc(p, clip_to_limits=True)
+    assert clipped.dof_pos[6, 9] == CFG.dof_lower[9]
+    assert clipped.meta["clipped_max_rad"] == pytest.approx(0.02)
+
+
+class _ShellPayload:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+class _EvalPayload:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (eval, (f"open({str(self.marker)!r}, 'w')",))
+
+
+@pytest.mark.parametrize("payload_cls, refused", [(_ShellPayload, "system"), (_EvalPayload, "builtins.eval")])
+def test_pbhc_reduce_payload_is_refused_and_not_run(tmp_path, payload_cls, refused):
+    marker = tmp_path / "pwned"
+    p = _dump(tmp_path / "evil.pkl", {"clip": {"dof": payload_cls(marker), "fps": 30}})
+    with pytest.raises(UnsafePickleError) as err:
+        read_pbhc(p)
+    msg = str(err.value)
+    assert "evil.pkl" in msg and refused in msg and "not allowed" in msg
+    assert isinstance(err.value, MotionValidationError)
+    assert not marker.exists()
+    with pytest.raises(UnsafePickleError):
+        load_motion(p)
+    assert not marker.exists()
+
+
+def test_pbhc_object_dtype_refused(tmp_path):
+    p = _dump(tmp_path / "obj.pkl", _pbhc_dict(dof=np.array([1, "a"], dtype=object)))
+    with pytest.raises(UnsafePickleError, match=r"obj\.pkl.*object dtype"):
+        read_pbhc(p)
+
+
+def test_pbhc_not_a_dict(tmp_path):
+    with pytest.raises(MotionValidationError, match=r"list\.pkl.*dict"):
+        read_pbhc(_dump(tmp_path / "list.pkl", [1, 2]))
+
+
+# A joblib-layout writer (NumpyArrayWrapper + raw bytes after the BUILD), so the joblib
+# path is tested without joblib and without the shared data.
+
+
+class _FakeWrapper:
+    pass
+
+
+_FakeWrapper.__module__ = "joblib.numpy_pickle"
+_FakeWrapper.__qualname__ = _FakeWrapper.__name__ = "NumpyArrayWrapper"
+
+
+class _JoblibLikePickler(pickle._Pickler):
+    def __init__(self, file, align: bool):
+        super().__init__(file, protocol=4)
+        self._fh = file
+        self._align = align
+
+    def save(self, obj, save_persistent_id=True):
+        if type(obj) is not np.ndarray:
+            return super().save(obj, save_persistent_id)
+        order = "F" if obj.flags.f_contiguous and not obj.flags.c_contiguous else "C"
+        wrapper = _FakeWrapper()
+        wrapper.__dict__.update(
+            subclass=np.ndarray, shape=obj.shape, order=order, dtype=obj.dtype, allow_mmap=True
+        )
+        if self._align:
+            wrapper.numpy_array_alignment_bytes = 16
+        super().save(wrapper)
+        self.framer.commit_frame(force=True)
+        if self._align:
+            pad = 16 - (self._fh.tell() + 1) % 16
+            self._fh.write(bytes([pad]) + b"\xff" * pad)
+        self._fh.write(obj.tobytes(order=order))
+
+
+@pytest.fixture
+def fake_joblib(monkeypatch):
+    pkg = types.ModuleType("joblib")
+    sub = types.ModuleType("joblib.numpy_pickle")
+    sub.NumpyArrayWrapper = _FakeWrapper
+    pkg.numpy_pickle = sub
+    monkeypatch.setitem(sys.modules, "joblib", pkg)
+    monkeypatch.setitem(sys.modules, "joblib.numpy_pickle", sub)
+
+
+def _joblib_dump(path: Path, obj, align: bool = True) -> Path:
+    with open(path, "wb") as f:
+        _JoblibLikePickler(f, align).dump(obj)
+    return path
+
+
+@pytest.mark.parametrize("align", [True, False])
+def test_joblib_layout_arrays(tmp_path, fake_joblib, align):
+    m = make_motion()
+    data = _pbhc_dict()
+    data["clip"]["smpl_joints"] = np.asfortranarray(np.arange(T * 27 * 3, dtype=np.float32).reshape(T, 27, 3))
+    data["clip"]["pose_aa"] = np.asfortranarray(pose_aa_from_motion(m))
+    p = _joblib_dump(tmp_path / "jl.pkl", data, align)
+    assert b"NumpyArrayWrapper" in p.read_bytes()
+    arrays = read_pbhc_arrays(p)["clip"]
+    for key, value in data["clip"].items():
+        if isinstance(value, np.ndarray):
+            assert arrays[key].dtype == value.dtype and np.array_equal(arrays[key], value), key
+    back = read_pbhc(p)
+    np.testing.assert_allclose(back.dof_pos, m.dof_pos, atol=1e-6)
+
+
+def test_joblib_layout_truncated(tmp_path, fake_joblib):
+    full = _joblib_dump(tmp_path / "full.pkl", _pbhc_dict()).read_bytes()
+    for cut in (5, len(full) // 3, len(full) - 2):
+        p = tmp_path / f"cut{cut}.pkl"
+        p.write_bytes(full[:cut])
+        with pytest.raises(MotionValidationError, match=rf"cut{cut}\.pkl: file is truncated"):
+            read_pbhc(p)
+
+
+def test_empty_pickle_file(tmp_path):
+    (tmp_path / "empty.pkl").write_bytes(b"")
+    with pytest.raises(MotionValidationError, match=r"empty\.pkl: file is truncated"):
+        read_pbhc(tmp_path / "empty.pkl")
+
+
+# ------------------------------------------------------------------------------------------
+# the real PBHC files
+# ------------------------------------------------------------------------------------------
+
+
+@needs_pbhc
+def test_real_pbhc_horse_stance():
+    p = PBHC_DIR / "Horse-stance_pose.pkl"
+    m = load_motion(p)
+    assert m.fps == 30.0 and m.num_frames == 210 and m.name == "Horse-stance_pose"
+    np.testing.assert_allclose(np.linalg.norm(m.root_quat, axis=1), 1.0, atol=1e-12)
+    raw = read_pbhc_arrays(p)
+    (key,) = raw
+    assert m.meta["pbhc_key"] == key
+    f = raw[key]
+    assert f["smpl_joints"].shape == (210, 27, 3) and f["dof"].shape == (210, 23)
+    assert f["fps"] == 30.0
+    # xyzw -> wxyz
+    np.testing.assert_allclose(m.root_quat, rotations.xyzw_to_wxyz(f["root_rot"]), atol=1e-6)
+    np.testing.assert_allclose(pose_aa_from_motion(m), f["pose_aa"], atol=1e-5)
+    assert np.array_equal(m.dof_pos, f["dof"].astype(float))
+
+
+@needs_pbhc
+def test_real_pbhc_all_files_load_and_round_trip(tmp_path):
+    files = sorted(PBHC_DIR.glob("*.pkl"))
+    assert files
+    for p in files:
+        m = read_pbhc(p)
+        assert m.fps == 30.0 and m.num_frames > 100
+        assert np.all(m.dof_pos >= CFG.dof_lower) and np.all(m.dof_pos <= CFG.dof_upper)
+        smpl = read_pbhc_arrays(p)[m.meta["pbhc_key"]]["smpl_joints"]
+        out = write_pbhc(m, tmp_path / p.name, extra={"smpl_joints": smpl})
+        back = read_pbhc(out)
+        assert_same(m, back, quat_atol=1e-15)
+        assert back.meta["pbhc_key"] == m.meta["pbhc_key"]
+        assert np.array_equal(read_pbhc_arrays(out)[m.meta["pbhc_key"]]["smpl_joints"], smpl)
+
+
+@needs_pbhc
+def test_real_pbhc_truncated(tmp_path):
+    data = (PBHC_DIR / "Horse-stance_pose.pkl").read_bytes()
+    p = tmp_path / "Horse-stance_cut.pkl"
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(MotionValidationError, match=r"Horse-stance_cut\.pkl: file is truncated"):
+        read_pbhc(p)
