@@ -10,7 +10,8 @@ commands:
   motion import SRC --out OUT.npz   convert a PBHC .pkl / retargeted .csv / .npz to a RobotMotion
   motion info FILE                  frames, fps, duration, root and joint ranges, validation
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
-  track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH), print the metric table
+  motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
+  track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND]), print metrics
   perf                              our world's step cost against a bare mj_step
 """
 
@@ -21,6 +22,10 @@ def main(argv: list[str] | None = None) -> int:
         print(USAGE)
         return 0
     command, rest = argv[0], argv[1:]
+    if command == "motion" and rest[:1] == ["refine"]:
+        from wbc.refine import main as refine_main  # needs the QP controller: above motion/
+
+        return refine_main(rest[1:])
     if command == "motion":
         from motion.__main__ import main as motion_main
 

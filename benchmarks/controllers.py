@@ -1,4 +1,4 @@
-"""Controller specs on the command line: ``pd``, ``onnx:PATH`` (more arrive with their issues)."""
+"""Controller specs on the command line: ``pd``, ``onnx:PATH``, ``qp[:BACKEND]``."""
 
 from __future__ import annotations
 
@@ -26,7 +26,14 @@ def _pd(arg: str) -> Controller:
     return PDReplay()
 
 
-REGISTRY: dict[str, Callable[[str], Controller]] = {"pd": _pd, "onnx": _onnx}
+def _qp(arg: str) -> Controller:
+    """``qp`` (ProxQP) or ``qp:BACKEND`` with any installed qpsolvers backend (daqp, osqp, ...)."""
+    from wbc.controller import QPConfig, QPController
+
+    return QPController(QPConfig(backend=arg or "proxqp"))
+
+
+REGISTRY: dict[str, Callable[[str], Controller]] = {"pd": _pd, "onnx": _onnx, "qp": _qp}
 
 
 def make_controller(spec: str) -> Controller:

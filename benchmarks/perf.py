@@ -55,10 +55,42 @@ def measure(control_steps: int = 2000, repeats: int = 5) -> dict[str, float]:
     }
 
 
+def measure_qp(backends: list[str], motion_name: str = "front_kick", steps: int = 150) -> list[dict]:
+    """Per QP backend: median / p90 of one control step split into Pinocchio terms, QP
+    assembly and solve, and the real-time factor of the closed-loop rollout."""
+    from motion.io import load_motion
+    from sim.rollout import rollout
+    from wbc.controller import QPConfig, QPController
+
+    motion = load_motion(motion_name)
+    motion = motion.slice(0, min(motion.num_frames, int(steps * motion.fps / 50) + 1))
+    rows = []
+    for backend in backends:
+        controller = QPController(QPConfig(backend=backend, timing=True))
+        start = time.perf_counter()
+        traj = rollout(controller, motion)
+        wall = time.perf_counter() - start
+        parts = {k: 1e6 * np.array(v) for k, v in controller._timing.items()}
+        total = parts["pinocchio"] + parts["assemble"] + parts["solve"]
+        row = {"backend": backend, "fell": traj.fell, "steps": len(total)}
+        for key, values in (*parts.items(), ("step", total)):
+            row[f"{key}_median_us"] = float(np.median(values))
+            row[f"{key}_p90_us"] = float(np.percentile(values, 90))
+        row["realtime_factor"] = (traj.achieved.num_frames - 1) / traj.achieved.fps / wall
+        rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot perf", description=__doc__)
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--qp",
+        nargs="*",
+        metavar="BACKEND",
+        help="also time the QP controller with these backends (default: all installed)",
+    )
     args = parser.parse_args(argv)
     r = measure(args.steps, args.repeats)
     print(f"world: {r['physics_hz']} Hz physics, {r['control_hz']} Hz control, median of {args.repeats} runs")
@@ -66,6 +98,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"World.step per substep  {r['world_us_per_physics_step']:8.2f} us")
     print(f"ratio (ours / bare)     {r['ratio']:8.2f}")
     print(f"real-time factor (ours) {r['world_realtime_factor']:8.1f} x")
+    if args.qp is not None:
+        import qpsolvers
+
+        backends = args.qp or ["proxqp"] + [
+            b for b in ("daqp", "osqp", "quadprog") if b in qpsolvers.available_solvers
+        ]
+        print(
+            "\nQP controller on front_kick, one control step [us] (median / p90); backend proxqp = ProxQP dense direct"
+        )
+        print(f"{'backend':<10}{'pinocchio':>16}{'assemble':>16}{'solve':>16}{'step':>16}{'RTF':>8}  fell")
+        for row in measure_qp(backends):
+            cells = "".join(
+                f"{row[f'{k}_median_us']:>8.0f} /{row[f'{k}_p90_us']:>6.0f}"
+                for k in ("pinocchio", "assemble", "solve", "step")
+            )
+            print(f"{row['backend']:<10}{cells}{row['realtime_factor']:>8.2f}  {row['fell']}")
     return 0
 
 

@@ -83,7 +83,7 @@ def format_table(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot track", description=__doc__)
     parser.add_argument("motion", help="motion file (.npz, .pkl, .csv) or built-in motion name")
-    parser.add_argument("--controller", default="pd", help="pd | onnx:PATH")
+    parser.add_argument("--controller", default="pd", help="pd | onnx:PATH | qp[:BACKEND]")
     parser.add_argument("--seeds", type=int, default=1, help="rollouts, seeds 0..N-1")
     parser.add_argument(
         "--init-noise",

@@ -218,18 +218,29 @@ def slow_squat() -> ClipSpec:
 
 
 def front_kick() -> ClipSpec:
-    shift = 0.17  # hip/ankle roll that carries the pelvis over the left foot
-    stand_left = {
-        "left_hip_roll_joint": -shift, "left_ankle_roll_joint": shift,
-        "right_hip_roll_joint": -shift, "right_ankle_roll_joint": shift,
-        "left_hip_pitch_joint": -0.25, "left_knee_joint": 0.5, "left_ankle_pitch_joint": -0.25,
-        "right_hip_pitch_joint": -0.25, "right_knee_joint": 0.5, "right_ankle_pitch_joint": -0.25,
-        **_guard("left"), **_guard("right"),
-    }  # fmt: skip
-    chamber = {**stand_left, "right_hip_pitch_joint": -1.3, "right_knee_joint": 1.6, "right_ankle_pitch_joint": -0.2,
+    """Shift onto the left foot, chamber, kick, re-chamber, step down.
+
+    The weight shift (hip/ankle roll) puts the centre of mass over the left sole; while
+    the right leg is up, the stance leg leans back (ankle and hip pitch, knee unchanged,
+    so the pelvis keeps its orientation) to hold the centre of mass over the ankle
+    instead of the toes: the G1's ankle can give only 35 N m.
+    """
+    shift = 0.22
+
+    def stance(lean: float) -> dict[str, float]:
+        return {
+            "left_hip_roll_joint": -shift, "left_ankle_roll_joint": shift,
+            "right_hip_roll_joint": -shift, "right_ankle_roll_joint": shift,
+            "left_hip_pitch_joint": -0.25 - lean, "left_knee_joint": 0.5, "left_ankle_pitch_joint": -0.25 + lean,
+            "right_hip_pitch_joint": -0.25, "right_knee_joint": 0.5, "right_ankle_pitch_joint": -0.25,
+            **_guard("left"), **_guard("right"),
+        }  # fmt: skip
+
+    stand_left = stance(0.0)
+    chamber = {**stance(0.07), "right_hip_pitch_joint": -1.3, "right_knee_joint": 1.6, "right_ankle_pitch_joint": -0.2,
                "right_hip_roll_joint": 0.0, "right_ankle_roll_joint": 0.0}  # fmt: skip
-    kick = {**chamber, "right_hip_pitch_joint": -1.45, "right_knee_joint": 0.15, "right_ankle_pitch_joint": 0.3,
-            "waist_pitch_joint": 0.1}  # fmt: skip
+    kick = {**chamber, **{k: v for k, v in stance(0.1).items() if k.startswith("left_")},
+            "right_hip_pitch_joint": -1.45, "right_knee_joint": 0.15, "right_ankle_pitch_joint": 0.3}  # fmt: skip
     keys = [
         Keyframe(0.0, {}),
         Keyframe(1.5, stand_left),

@@ -1,0 +1,64 @@
+"""Foot contact masks from foot kinematics.
+
+``pbhc_contact_mask`` is the paper's Eq. 2 (per foot, frame ``t``):
+``c_t = 1[||p_{t+1} - p_t||^2 < eps_vel] * 1[p_{t,z} < eps_height]``
+with PBHC's defaults eps_vel = 0.002 m^2 (per frame) and eps_height = 0.2 m, on ankle
+positions. ``stance_mask`` is a stricter version in physical units (foot speed in m/s,
+sole height in m) with short segments cleaned up, for controllers that pin stance feet.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pbhc_contact_mask(foot_pos: np.ndarray, eps_vel: float = 0.002, eps_height: float = 0.2) -> np.ndarray:
+    """Eq. 2 of the paper on foot positions (T, F, 3) -> mask (T, F) in {0, 1}.
+
+    The last frame repeats the velocity test of the one before it.
+    """
+    step = np.diff(foot_pos, axis=0)
+    moved = np.concatenate([step, step[-1:]], axis=0) if len(step) else np.zeros_like(foot_pos)
+    slow = np.sum(moved**2, axis=-1) < eps_vel
+    low = foot_pos[..., 2] < eps_height
+    return (slow & low).astype(float)
+
+
+def _clean(mask: np.ndarray, min_run: int) -> np.ndarray:
+    """Fill gaps and drop contact runs shorter than ``min_run`` frames (per column)."""
+    out = mask.copy()
+    for value in (0, 1):  # first fill short gaps, then drop short contacts
+        for col in range(out.shape[1]):
+            x = out[:, col]
+            t = 0
+            while t < len(x):
+                if x[t] != value:
+                    t += 1
+                    continue
+                end = t
+                while end < len(x) and x[end] == value:
+                    end += 1
+                if end - t < min_run and t > 0 and end < len(x):
+                    x[t:end] = 1 - value
+                t = end
+    return out
+
+
+def stance_mask(
+    foot_pos: np.ndarray,
+    sole_offset: float,
+    fps: float,
+    max_speed: float = 0.25,
+    max_height: float = 0.03,
+    min_run: int = 3,
+) -> np.ndarray:
+    """Feet that stand: horizontal speed below ``max_speed`` [m/s] and sole within
+    ``max_height`` [m] of the floor. ``sole_offset`` is the sole's depth below the foot frame."""
+    vel = (
+        np.gradient(foot_pos[..., :2], 1.0 / fps, axis=0)
+        if len(foot_pos) > 1
+        else np.zeros_like(foot_pos[..., :2])
+    )
+    slow = np.linalg.norm(vel, axis=-1) < max_speed
+    low = foot_pos[..., 2] - sole_offset < max_height
+    return _clean((slow & low).astype(int), min_run).astype(float)

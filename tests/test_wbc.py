@@ -1,0 +1,161 @@
+"""The whole-body QP from physics: statics, dynamics agreement with MuJoCo, constraints,
+push recovery, and tracking the built-in motions."""
+
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from benchmarks.track import track
+from motion.io import load_motion
+from sim.command import Command
+from sim.rollout import rollout
+from sim.world import Push, World, WorldConfig
+from wbc import support
+from wbc.controller import QPConfig, QPController
+
+
+def hold(motion, frames: int):
+    """A motion that holds its first frame for ``frames`` frames."""
+    first = motion.slice(0, 1)
+    return replace(
+        first,
+        root_pos=np.repeat(first.root_pos, frames, 0),
+        root_quat=np.repeat(first.root_quat, frames, 0),
+        dof_pos=np.repeat(first.dof_pos, frames, 0),
+        contact_mask=np.repeat(first.contact_mask, frames, 0),
+    )
+
+
+@pytest.fixture(scope="module")
+def standing():
+    return hold(load_motion("slow_squat"), 60)
+
+
+def test_standing_contact_forces_carry_the_weight(standing):
+    world, qp = World(), QPController()
+    traj = rollout(qp, standing, world=world)
+    assert not traj.fell
+    weight = qp.robot.mass * 9.81
+    assert qp.last_forces[:, :, 2].sum() == pytest.approx(weight, rel=0.01)
+    np.testing.assert_allclose(qp.last_forces[:, :, :2].sum(axis=(0, 1)), 0.0, atol=0.01 * weight)
+    # and the simulator's floor agrees with the QP
+    assert traj.foot_force[-1].sum() == pytest.approx(weight, rel=0.01)
+
+
+def _mujoco_joint_acc(world: World, tau: np.ndarray) -> np.ndarray:
+    world.apply(Command.torque(tau))
+    mujoco.mj_forward(world.model, world.data)
+    return world.data.qacc[world.dof_idx].copy()
+
+
+def test_qp_accelerations_match_mujoco_in_stance(standing):
+    """Same state, QP torque applied alone: MuJoCo's joint accelerations equal the QP's.
+    Tolerance 1e-3 rad/s^2: the QP is solved to 1e-5, and at rest MuJoCo's soft contact
+    delivers the QP's rigid-contact forces (measured error ~2e-6)."""
+    world, qp = World(), QPController()
+    rollout(qp, standing, world=world)
+    state = world.state()
+    qp.act(state, (standing.num_frames - 1) * qp.dt)
+    acc = _mujoco_joint_acc(world, qp.last_tau)
+    np.testing.assert_allclose(acc, qp.last_qdd[qp.robot.idx_v], atol=1e-3)
+
+
+def test_qp_accelerations_match_mujoco_in_flight(standing):
+    """No contact, moving state: the QP's inverse dynamics (Pinocchio, armature included)
+    and MuJoCo's forward dynamics are two computations of one law (measured ~4e-7)."""
+    world = World()
+    airborne = replace(
+        standing, root_pos=standing.root_pos + [0, 0, 1.0], contact_mask=0 * standing.contact_mask
+    )
+    ref = airborne.resample(world.control_hz)
+    state = world.reset(
+        ref.root_pos[0],
+        ref.root_quat[0],
+        ref.dof_pos[0] + 0.1,
+        [0.1, 0.2, 0.3],
+        [0.3, -0.2, 0.5],
+        np.full(23, 0.5),
+    )
+    qp = QPController()
+    qp.reset(ref, state)
+    qp.act(state, 0.0)
+    assert world.data.ncon == 0
+    np.testing.assert_allclose(_mujoco_joint_acc(world, qp.last_tau), qp.last_qdd[qp.robot.idx_v], atol=1e-3)
+
+
+def test_friction_and_torque_constraints_hold_every_step():
+    qp = QPController()
+    steps = []
+    original = qp.act
+
+    def act(state, t):
+        command = original(state, t)
+        steps.append((qp.last_forces.copy(), qp.last_tau.copy(), command.tau.copy()))
+        return command
+
+    qp.act = act
+    traj = rollout(qp, load_motion("front_kick"))
+    assert not traj.fell and qp.stats["fallback_pd"] == 0
+    mu, tol = qp.config.mu, 1e-3
+    for forces, tau, sent in steps:
+        fz = forces[..., 2]
+        assert (fz >= -tol).all()
+        assert (np.abs(forces[..., 0]) <= mu * fz + tol).all()
+        assert (np.abs(forces[..., 1]) <= mu * fz + tol).all()
+        assert (np.abs(tau) <= qp.effort + tol).all()
+        assert np.isfinite(sent).all() and (np.abs(sent) <= qp.effort + 1e-9).all()
+
+
+def test_recovers_a_40_newton_push(standing):
+    long_stand = hold(standing, 150)  # 3 s
+    push = Push(start=1.0, duration=0.2, force=(40.0, 0.0, 0.0))
+    world = World(world_config=WorldConfig(pushes=[push]))
+    traj = rollout(QPController(), long_stand, world=world)
+    assert not traj.fell
+    start = traj.achieved.root_pos[0]
+    assert np.linalg.norm(traj.achieved.root_pos[-1, :2] - start[:2]) < 0.05
+    moved = np.abs(traj.achieved.root_pos[:, 0] - start[0]).max()
+    assert moved > 0.005  # the push was felt
+
+
+@pytest.mark.parametrize("name", ["horse_stance_punch", "slow_squat", "front_kick"])
+def test_qp_tracks_builtins_and_beats_pd(name):
+    motion = load_motion(name)
+    qp = track(motion, "qp", seeds=1, init_dof_noise=0.02)
+    pd = track(motion, "pd", seeds=1, init_dof_noise=0.02)
+    assert qp["mean"]["elr"] == 1.0
+    assert qp["mean"]["E_mpbpe_mm"] < 10.0
+    assert qp["mean"]["E_mpbpe_mm"] < pd["mean"]["E_mpbpe_mm"]
+
+
+def test_other_backend_is_selectable(standing):
+    traj = rollout(QPController(QPConfig(backend="daqp")), standing.slice(0, 20))
+    assert not traj.fell
+    with pytest.raises(ValueError, match="not installed"):
+        QPController(QPConfig(backend="no_such_solver"))
+
+
+def test_failed_qp_falls_back_to_a_safe_command(standing):
+    """An impossible QP (no normal force allowed in stance): every step falls back, counts
+    it, and still sends finite torques inside the limits."""
+    qp = QPController(QPConfig(max_normal_force=-1.0))
+    world = World()
+    ref = standing.resample(world.control_hz)
+    state = world.reset(ref.root_pos[0], ref.root_quat[0], ref.dof_pos[0])
+    qp.reset(ref, state)
+    for k in range(3):
+        command = qp.act(state, k * qp.dt)
+        assert np.isfinite(command.q).all() and np.isfinite(command.tau).all()
+        state = world.step(command)
+    assert qp.stats["fallback_pd"] == 3 and qp.stats["qp_failures"] == 3
+
+
+def test_support_polygon_projection():
+    square = support.convex_hull(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float))
+    assert len(square) == 4
+    np.testing.assert_allclose(support.project(np.array([0.5, 0.5]), square), [0.5, 0.5])
+    np.testing.assert_allclose(support.project(np.array([2.0, 0.5]), square), [1.0, 0.5])
+    assert support.signed_distance(np.array([0.5, 0.5]), square) == pytest.approx(-0.5)
+    assert support.signed_distance(np.array([1.5, 0.5]), square) == pytest.approx(0.5)

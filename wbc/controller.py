@@ -1,0 +1,449 @@
+"""The whole-body QP controller (``--controller qp``): task-space inverse dynamics.
+
+Per control step: Pinocchio terms at the measured state, contact schedule (reference mask
+checked against the measured feet), tasks (posture, pelvis and torso orientation, centre
+of mass, swing feet) and constraints (floating-base dynamics, rigid contacts, friction
+pyramids, torque and joint limits) assembled into one QP over joint accelerations and
+sole-corner forces, solved by a warm-started ProxQP. The command is the QP's joint torque
+as feed-forward plus a joint impedance around the state the QP predicts for the middle
+of the control period, so the motor law keeps correcting at the physics rate.
+
+Failure handling: when the QP fails, it is solved again with torque limits and friction
+relaxed; when that fails too, the command is a PD hold of the reference. Both are counted
+in ``stats``; the torque sent is always finite and inside the effort limits.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from motion.contact import stance_mask
+from motion.format import RobotMotion
+from motion.robot import RobotModel
+from sim.command import Command, State
+from wbc import constraints as cons
+from wbc import support
+from wbc.dynamics import DynamicsState, state_to_pinocchio
+from wbc.qp import INF, QPProblem, QPSolver
+from wbc.tasks import AngularMomentumTask, ComTask, FramePoseTask, OrientationTask, PostureTask, Task
+
+
+@dataclass
+class QPConfig:
+    backend: str = "proxqp"
+    mu: float = 0.7  # friction used by the QP (the floor has 1.0: a safety margin)
+    max_normal_force: float = 600.0  # per sole corner [N]
+    contact_kd: float = 20.0  # damping of the contact-acceleration constraint
+    transition_time: float = 0.1  # force-bound ramp at touch-down / lift-off [s]
+    kinematic_schedule: bool = True  # also require the reference foot to be slow and low
+    stance_max_speed: float = 0.5  # reference foot slower than this [m/s] ...
+    stance_max_height: float = 0.05  # ... and sole lower than this [m] may be scheduled as stance
+    max_liftoff_delay: float = 0.5  # wait this long at most for the CoM to reach the stance foot [s]
+    support_preview: float = 0.4  # CoM target kept over the feet still standing this far ahead [s]
+    com_in_support: bool = True  # project the CoM target into the upcoming support polygon
+    support_margin: float = 0.005  # shrink the support polygon by this [m]
+    touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
+    posture_weight: float = 1.0
+    leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
+    posture_kp: float = 200.0
+    com_weight: float = 20.0
+    com_kp: float = 100.0
+    pelvis_weight: float = 10.0
+    torso_weight: float = 5.0
+    orientation_kp: float = 150.0
+    angular_momentum_weight: float = 1.0  # 0 disables the centroidal angular-momentum task
+    angular_momentum_kd: float = 10.0
+    swing_weight: float = 20.0
+    swing_kp: float = 300.0
+    qdd_regularisation: float = 1e-5
+    force_regularisation: float = 1e-5
+    impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
+    sole_margin: float = 0.01  # shrink the foot box for the QP's corners [m]
+    timing: bool = False
+
+
+@dataclass
+class _Reference:
+    """Per reference frame, what the tasks track (Pinocchio convention)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    com: np.ndarray
+    com_vel: np.ndarray
+    com_acc: np.ndarray
+    frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    # frame id -> (pos (T,3), rot (T,3,3), vel (T,6), acc (T,6)) in LOCAL_WORLD_ALIGNED
+
+
+def reference_from_motion(robot: RobotModel, motion: RobotMotion, frame_ids: list[int]) -> _Reference:
+    model, data = robot.model, robot.model.createData()
+    dt = motion.dt
+    n = motion.num_frames
+    qs = np.array(
+        [robot.configuration(motion.root_pos[t], motion.root_quat[t], motion.dof_pos[t]) for t in range(n)]
+    )
+    vs = np.zeros((n, model.nv))
+    for t in range(n):
+        a, b = max(t - 1, 0), min(t + 1, n - 1)
+        if b > a:
+            vs[t] = pin.difference(model, qs[a], qs[b]) / ((b - a) * dt)
+    acc = np.gradient(vs, dt, axis=0) if n > 1 else np.zeros_like(vs)
+    com, com_vel, com_acc = (np.zeros((n, 3)) for _ in range(3))
+    frames = {
+        f: (np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 6)), np.zeros((n, 6))) for f in frame_ids
+    }
+    lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    for t in range(n):
+        pin.forwardKinematics(model, data, qs[t], vs[t], acc[t])
+        pin.updateFramePlacements(model, data)
+        for f, (pos, rot, vel, fac) in frames.items():
+            pos[t] = data.oMf[f].translation
+            rot[t] = data.oMf[f].rotation
+            vel[t] = pin.getFrameVelocity(model, data, f, lwa).vector
+            fac[t] = pin.getFrameClassicalAcceleration(model, data, f, lwa).vector
+        pin.centerOfMass(model, data, qs[t], vs[t], acc[t])
+        com[t], com_vel[t], com_acc[t] = data.com[0], data.vcom[0], data.acom[0]
+    return _Reference(qs, vs, acc, com, com_vel, com_acc, frames)
+
+
+class QPController:
+    name = "qp"
+
+    def __init__(self, config: QPConfig | None = None, robot: RobotModel | None = None):
+        self.config = config or QPConfig()
+        self.robot = robot or RobotModel()
+        cfg = self.robot.config
+        self.nv = self.robot.model.nv
+        self.num_dof = cfg.num_dof
+        self.dyn = DynamicsState(self.robot, with_centroidal=self.config.angular_momentum_weight > 0)
+        self.feet = [self.robot.frame_id(b) for b in cfg.feet_bodies]
+        self.pelvis = self.robot.frame_id(cfg.root_body)
+        self.torso = self.robot.frame_id(cfg.torso_body)
+        box = {b.body: b for b in cfg.collision_boxes}
+        self.corners = []
+        for body in cfg.feet_bodies:
+            half = np.array(box[body].half_size) - np.array(
+                [self.config.sole_margin, self.config.sole_margin, 0.0]
+            )
+            self.corners.append(cons.sole_corners(half, box[body].pos))
+        self.nf = len(self.feet) * cons.CORNERS_PER_FOOT * 3
+        self.n = self.nv + self.nf
+        self.n_eq = 6 + 6 * len(self.feet)
+        self.n_friction = len(self.feet) * cons.CORNERS_PER_FOOT * 4
+        self.n_in = self.n_friction + self.num_dof
+        self.solver = QPSolver(self.n, self.n_eq, self.n_in, self.config.backend)
+        self.problem = QPProblem.zeros(self.n, self.n_eq, self.n_in)
+        pyramid = cons.friction_pyramid(self.config.mu)
+        for corner in range(self.nf // 3):  # constant friction block: 4 rows per corner force
+            self.problem.C[4 * corner : 4 * corner + 4, self.nv + 3 * corner : self.nv + 3 * corner + 3] = (
+                pyramid
+            )
+        diag_f = np.arange(self.nv, self.n)
+        self.problem.H[diag_f, diag_f] = self.config.force_regularisation
+        self._diag_q = np.arange(self.nv)
+        self._jc_all = np.zeros((self.nf, self.nv))
+
+        c = self.config
+        self.posture = PostureTask(self.robot.idx_v, self.robot.idx_q, c.posture_weight, c.posture_kp)
+        self.posture.joint_weights[:12] = c.leg_posture_scale  # config order: 12 leg joints first
+        self.com_task = ComTask(c.com_weight, c.com_kp)
+        self.pelvis_task = OrientationTask(self.pelvis, "pelvis", c.pelvis_weight, c.orientation_kp)
+        self.torso_task = OrientationTask(self.torso, "torso", c.torso_weight, c.orientation_kp)
+        self.swing_tasks = [
+            FramePoseTask(f, f"swing_{i}", c.swing_weight, c.swing_kp) for i, f in enumerate(self.feet)
+        ]
+        self.tasks: list[Task] = [
+            self.posture,
+            self.com_task,
+            self.pelvis_task,
+            self.torso_task,
+            *self.swing_tasks,
+        ]
+        if c.angular_momentum_weight > 0:
+            self.tasks.append(AngularMomentumTask(c.angular_momentum_weight, c.angular_momentum_kd))
+        self.kp_imp = cfg.kp * c.impedance_scale
+        self.kd_imp = cfg.kd * c.impedance_scale
+        self.effort = cfg.effort_limit
+        self.stats: dict = {}
+        self.last_forces = np.zeros((len(self.feet), cons.CORNERS_PER_FOOT, 3))
+        self.last_qdd = np.zeros(self.nv)
+        self.last_tau = np.zeros(self.num_dof)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, motion: RobotMotion, state: State) -> None:
+        self.motion = motion
+        self.dt = motion.dt
+        self.ref = reference_from_motion(self.robot, motion, [*self.feet, self.pelvis, self.torso])
+        self.schedule = self._reference_schedule(motion)
+        self.contact_level = np.array(
+            [1.0 if self.schedule[0, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
+        )
+        ramp = max(int(round(self.config.transition_time / self.dt)), 1)
+        self._ramp_frames = ramp
+        self._preview_frames = max(int(round(self.config.support_preview / self.dt)), 1)
+        self._liftoff_wait = np.zeros(len(self.feet), dtype=int)
+        self._dyn_for_targets = None
+        self._polygon_key: tuple | None = None
+        self._polygon = np.zeros((0, 2))
+        self.solver.reset_warm_start()
+        self.stats = {
+            "steps": 0,
+            "liftoff_delay_steps": 0,
+            "com_projected_steps": 0,
+            "cold_restarts": 0,
+            "qp_failures": 0,
+            "fallback_relaxed": 0,
+            "fallback_pd": 0,
+        }
+        self._timing = {"pinocchio": [], "assemble": [], "solve": []}
+
+    def _reference_schedule(self, motion: RobotMotion) -> np.ndarray:
+        """Stance per frame and foot: the motion's mask, where the reference foot really stands.
+
+        Retargeted human clips mark steps and shuffles as contact (PBHC's masks hold 0.5
+        for uncertain frames), so a foot is scheduled only where the mask is not 0 and the
+        reference foot is slow and low (``motion.contact.stance_mask``).
+        """
+        if not self.config.kinematic_schedule:
+            return (motion.contact_mask >= 0.5).astype(float)
+        feet = np.stack([self.ref.frames[f][0] for f in self.feet], axis=1)
+        sole = -self.corners[0][0, 2]
+        kinematic = stance_mask(
+            feet, sole, motion.fps, self.config.stance_max_speed, self.config.stance_max_height
+        )
+        return ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
+
+    def seed(self, seed: int) -> None:  # deterministic controller; accepted for the protocol
+        pass
+
+    # ------------------------------------------------------------------ schedule
+    def _contact_schedule(self, state: State, k: int, dyn: DynamicsState) -> np.ndarray:
+        """Per foot force-bound level in [0, 1]: the reference mask, checked against the state.
+
+        * touch-down: a scheduled foot is constrained only once it is on the floor (touch
+          sensor, or a sole corner within ``touchdown_height``); its force bound then ramps
+          up over ``transition_time``;
+        * lift-off: the bound ramps down over the ``transition_time`` before the scheduled
+          lift-off; the lift-off waits (up to ``max_liftoff_delay``, at full bound) while the
+          centre of mass is not yet over the feet that stay.
+        """
+        mask = self.schedule
+        last = self.motion.num_frames - 1
+        k = min(k, last)
+        levels = np.zeros(len(self.feet))
+        for i in range(len(self.feet)):
+            scheduled = mask[k, i] >= 0.5
+            delayed = False
+            if not scheduled and self.contact_level[i] > 0.0:
+                others = [j for j in range(len(self.feet)) if j != i and self.contact_level[j] > 0.0]
+                waiting = self._liftoff_wait[i] * self.dt < self.config.max_liftoff_delay
+                if others and waiting and not self._com_over(dyn, others):
+                    delayed = True
+                    self._liftoff_wait[i] += 1
+                    self.stats["liftoff_delay_steps"] += 1
+            if not (scheduled or delayed):
+                self.contact_level[i] = 0.0
+                continue
+            if scheduled:
+                self._liftoff_wait[i] = 0
+            landed = (
+                state.foot_contact[i] or self._corner_heights(dyn, i).min() < self.config.touchdown_height
+            )
+            if not landed and self.contact_level[i] == 0.0:
+                continue  # scheduled but still in the air: keep swinging towards the ground
+            self.contact_level[i] = min(1.0, self.contact_level[i] + 1.0 / self._ramp_frames)
+            if delayed:
+                levels[i] = self.contact_level[i]
+                continue
+            ahead = mask[k : min(k + self._ramp_frames, last) + 1, i] < 0.5
+            until_liftoff = int(np.argmax(ahead)) if ahead.any() else self._ramp_frames
+            levels[i] = min(self.contact_level[i], max(until_liftoff, 1) / self._ramp_frames)
+        return levels
+
+    def _support_polygon(self, dyn: DynamicsState, feet: list[int]) -> np.ndarray:
+        corners = []
+        for i in feet:
+            pose = dyn.frame_pose(self.feet[i])
+            corners.append((self.corners[i] @ pose.rotation.T + pose.translation)[:, :2])
+        return support.shrink(support.convex_hull(np.vstack(corners)), self.config.support_margin)
+
+    def _com_over(self, dyn: DynamicsState, feet: list[int]) -> bool:
+        return support.signed_distance(dyn.com[:2], self._support_polygon(dyn, feet)) <= 0.0
+
+    def _corner_heights(self, dyn: DynamicsState, foot: int) -> np.ndarray:
+        pose = dyn.frame_pose(self.feet[foot])
+        return (self.corners[foot] @ pose.rotation.T + pose.translation)[:, 2]
+
+    # ------------------------------------------------------------------ targets
+    def _set_targets(self, k: int, levels: np.ndarray) -> None:
+        ref = self.ref
+        k = min(k, len(ref.q) - 1)
+        p = self.posture.target
+        p.pos = ref.q[k][self.robot.idx_q]
+        p.vel = ref.v[k][self.robot.idx_v]
+        p.acc = ref.a[k][self.robot.idx_v]
+        c = self.com_task.target
+        c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
+        # Keep the CoM target over the feet that will still stand a preview horizon ahead.
+        horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
+        staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
+        if staying and self.config.com_in_support and self._dyn_for_targets is not None:
+            # stance feet do not move: rebuild the polygon when the set changes (or every 10 steps)
+            key = tuple(staying)
+            if self._polygon_key != key or self.stats["steps"] % 10 == 0:
+                self._polygon = self._support_polygon(self._dyn_for_targets, staying)
+                self._polygon_key = key
+            polygon = self._polygon
+            projected = support.project(c.pos[:2], polygon)
+            if np.linalg.norm(projected - c.pos[:2]) > 1e-9:
+                c.pos[:2] = projected
+                c.vel[:2] = 0.0
+                c.acc[:2] = 0.0
+                self.stats["com_projected_steps"] += 1
+        for task, frame in ((self.pelvis_task, self.pelvis), (self.torso_task, self.torso)):
+            pos, rot, vel, acc = ref.frames[frame]
+            task.target.rot, task.target.vel, task.target.acc = rot[k], vel[k, 3:], acc[k, 3:]
+        for i, task in enumerate(self.swing_tasks):
+            pos, rot, vel, acc = ref.frames[self.feet[i]]
+            task.target.pos, task.target.rot, task.target.vel, task.target.acc = (
+                pos[k],
+                rot[k],
+                vel[k],
+                acc[k],
+            )
+            task.active = levels[i] == 0.0
+
+    # ------------------------------------------------------------------ QP
+    def _assemble(self, dyn: DynamicsState, levels: np.ndarray, relaxed: bool = False) -> QPProblem:
+        p, c, nv = self.problem, self.config, self.nv
+        rows, targets = [], []
+        for task in self.tasks:
+            if task.active:
+                jac, a_star = task.objective(dyn)
+                w = np.sqrt(task.weight)
+                rows.append(w * jac)
+                targets.append(w * a_star)
+        jac_all, a_all = np.vstack(rows), np.concatenate(targets)
+        p.H[:nv, :nv] = jac_all.T @ jac_all
+        p.H[self._diag_q, self._diag_q] += c.qdd_regularisation
+        p.g[:nv] = -jac_all.T @ a_all
+
+        mass, nle = dyn.mass_matrix, dyn.nle
+        p.A[:, :] = 0.0
+        p.b[:] = 0.0
+        p.A[:6, :nv] = mass[:6]
+        p.b[:6] = -nle[:6]
+        jc_all = self._jc_all
+        jc_all[:] = 0.0
+        corner_active = np.zeros((len(self.feet), cons.CORNERS_PER_FOOT), dtype=bool)
+        per_foot = cons.CORNERS_PER_FOOT * 3
+        for i, frame_id in enumerate(self.feet):
+            if levels[i] <= 0.0:
+                continue
+            # a tilted stance foot (heel or toe roll) carries load only on corners near the floor
+            on_floor = self._corner_heights(dyn, i) < c.touchdown_height
+            corner_active[i] = on_floor if on_floor.any() else True
+            jc = cons.contact_jacobian(dyn, frame_id, self.corners[i])
+            jc_all[i * per_foot : (i + 1) * per_foot] = jc
+            rows_i = slice(6 + 6 * i, 12 + 6 * i)
+            p.A[rows_i, :nv] = dyn.frame_jacobian(frame_id)
+            p.b[rows_i] = -dyn.frame_drift(frame_id) - c.contact_kd * dyn.frame_velocity(frame_id)
+        p.A[:6, nv:] = -jc_all[:, :6].T
+
+        # bounds: joint accelerations from position/velocity limits; corner forces
+        idx_v = self.robot.idx_v
+        cfg = self.robot.config
+        lb, ub = cons.joint_acceleration_bounds(
+            dyn.q[self.robot.idx_q], dyn.v[idx_v], cfg.dof_lower, cfg.dof_upper, cfg.velocity_limit, self.dt
+        )
+        p.lb[idx_v], p.ub[idx_v] = lb, ub
+        active = corner_active.ravel()
+        fz_max = np.repeat(levels, cons.CORNERS_PER_FOOT) * c.max_normal_force
+        force_lb = p.lb[nv:].reshape(-1, 3)
+        force_ub = p.ub[nv:].reshape(-1, 3)
+        force_lb[:, :2] = np.where(active[:, None], -INF, 0.0)
+        force_ub[:, :2] = np.where(active[:, None], INF, 0.0)
+        force_lb[:, 2] = 0.0
+        force_ub[:, 2] = np.where(active, fz_max, 0.0)
+        # friction pyramid rows are constant (set once); a zero force satisfies them trivially
+        p.u[: self.n_friction] = INF if relaxed else 0.0
+        # torque rows: tau = M[j] qdd + h[j] - Jc[:, j]^T f
+        t_rows = slice(self.n_friction, self.n_friction + self.num_dof)
+        p.C[t_rows, :nv] = mass[idx_v]
+        p.C[t_rows, nv:] = -jc_all[:, idx_v].T
+        p.l[t_rows] = -INF if relaxed else -self.effort - nle[idx_v]
+        p.u[t_rows] = INF if relaxed else self.effort - nle[idx_v]
+        return p
+
+    def _torque(self, dyn: DynamicsState, qdd: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        idx_v = self.robot.idx_v
+        return dyn.mass_matrix[idx_v] @ qdd + dyn.nle[idx_v] - self._jc_all[:, idx_v].T @ forces
+
+    # ------------------------------------------------------------------ step
+    def act(self, state: State, t: float) -> Command:
+        k = int(round(t / self.dt))
+        timing = self.config.timing
+        t0 = time.perf_counter()
+        q, v = state_to_pinocchio(self.robot, state)
+        dyn = self.dyn.compute(q, v)
+        t1 = time.perf_counter()
+        levels = self._contact_schedule(state, k, dyn)
+        self._dyn_for_targets = dyn
+        self._set_targets(k, levels)
+        problem = self._assemble(dyn, levels)
+        t2 = time.perf_counter()
+        result = self.solver.solve(problem)
+        t3 = time.perf_counter()
+        self.stats["steps"] += 1
+        if timing:
+            self._timing["pinocchio"].append(t1 - t0)
+            self._timing["assemble"].append(t2 - t1)
+            self._timing["solve"].append(t3 - t2)
+        if not result.ok:
+            # ProxQP's warm start can report a false infeasibility after the contact set
+            # changes: solve the same problem again from a cold start first.
+            self.solver.reset_warm_start()
+            result = self.solver.solve(problem)
+            self.stats["cold_restarts"] += 1
+        if not result.ok:
+            self.stats["qp_failures"] += 1
+            self.solver.reset_warm_start()
+            result = self.solver.solve(self._assemble(dyn, levels, relaxed=True))
+            self.solver.reset_warm_start()
+            if result.ok:
+                self.stats["fallback_relaxed"] += 1
+        if not result.ok:
+            self.stats["fallback_pd"] += 1
+            return self._pd_hold(k)
+        qdd, forces = result.x[: self.nv], result.x[self.nv :]
+        tau = self._torque(dyn, qdd, forces)
+        if not np.all(np.isfinite(tau)):
+            self.stats["fallback_pd"] += 1
+            return self._pd_hold(k)
+        self.last_qdd, self.last_tau = qdd, np.clip(tau, -self.effort, self.effort)
+        self.last_forces = forces.reshape(len(self.feet), cons.CORNERS_PER_FOOT, 3)
+        self.last_levels = levels
+        # joint impedance around the QP's prediction for the middle of the control period
+        dt = self.dt
+        qdd_j = qdd[self.robot.idx_v]
+        q_mid = state.dof_pos + state.dof_vel * dt / 2 + qdd_j * dt**2 / 8
+        dq_mid = state.dof_vel + qdd_j * dt / 2
+        return Command(q=q_mid, dq=dq_mid, kp=self.kp_imp, kd=self.kd_imp, tau=self.last_tau.copy())
+
+    def _pd_hold(self, k: int) -> Command:
+        cfg = self.robot.config
+        k = min(k + 1, len(self.ref.q) - 1)
+        return Command.position(self.ref.q[k][self.robot.idx_q].copy(), cfg.kp, cfg.kd)
+
+    def timing_summary(self) -> dict[str, dict[str, float]]:
+        out = {}
+        for key, values in self._timing.items():
+            if values:
+                arr = 1e6 * np.array(values)
+                out[key] = {"median_us": float(np.median(arr)), "p90_us": float(np.percentile(arr, 90))}
+        return out

@@ -1,0 +1,62 @@
+"""Support polygons: convex hull of sole corners, point containment and projection (2-D)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """Counter-clockwise hull vertices of 2-D points (N, 2) (Qhull)."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) < 3:
+        return pts
+    try:
+        return pts[ConvexHull(pts).vertices]  # 2-D hulls come counter-clockwise
+    except QhullError:  # collinear points: keep the two extremes
+        d = pts - pts.mean(axis=0)
+        axis = np.linalg.svd(d, full_matrices=False)[2][0]
+        s = d @ axis
+        return pts[[int(np.argmin(s)), int(np.argmax(s))]]
+
+
+def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
+    """Move every vertex towards the centroid by ``margin`` (keeps at least the centroid)."""
+    centre = hull.mean(axis=0)
+    d = hull - centre
+    dist = np.linalg.norm(d, axis=1, keepdims=True)
+    scale = np.clip((dist - margin) / np.maximum(dist, 1e-12), 0.0, 1.0)
+    return centre + d * scale
+
+
+def signed_distance(point: np.ndarray, hull: np.ndarray) -> float:
+    """Distance to the polygon boundary, negative inside (hull counter-clockwise)."""
+    if len(hull) < 3:
+        return float(np.linalg.norm(point - hull.mean(axis=0)))
+    edges = np.roll(hull, -1, axis=0) - hull
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    outside = np.einsum("ij,ij->i", point - hull, normals)
+    if outside.max() <= 0:
+        return float(outside.max())
+    return float(np.linalg.norm(point - project(point, hull)))
+
+
+def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """The closest point of the polygon to ``point`` (itself when inside)."""
+    if len(hull) == 1:
+        return hull[0].copy()
+    if len(hull) >= 3:
+        edges = np.roll(hull, -1, axis=0) - hull
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+        if np.all(np.einsum("ij,ij->i", point - hull, normals) <= 0):
+            return point.copy()
+    best, best_d = None, np.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
+        ab = b - a
+        s = np.clip((point - a) @ ab / max(ab @ ab, 1e-18), 0.0, 1.0)
+        candidate = a + s * ab
+        d = np.linalg.norm(point - candidate)
+        if d < best_d:
+            best, best_d = candidate, d
+    return best
