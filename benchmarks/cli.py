@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 USAGE = """usage: kungfubot COMMAND ...
@@ -12,11 +13,16 @@ commands:
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
   track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND]), print metrics
-  perf                              our world's step cost against a bare mj_step
+  bench [--quick] [--motions ...] [--controllers ...] [--workers N]
+                                    controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
+  render MOTION --controller SPEC --out FILE.mp4 [--gif]
+                                    headless video with a ghost of the reference
+  perf [--qp]                       our world's step cost against a bare mj_step (and the QP's step)
 """
 
 
 def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede importing mujoco
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)
@@ -34,6 +40,14 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks.track import main as track_main
 
         return track_main(rest)
+    if command == "bench":
+        from benchmarks.bench import main as bench_main
+
+        return bench_main(rest)
+    if command == "render":
+        from benchmarks.render import main as render_main
+
+        return render_main(rest)
     if command == "perf":
         from benchmarks.perf import main as perf_main
 

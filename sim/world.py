@@ -38,9 +38,23 @@ class WorldConfig:
     control_hz: int | None = None
     friction_scale: float = 1.0
     added_base_mass: float = 0.0
+    link_mass_scale: dict[str, float] = field(default_factory=dict)  # body name -> factor
+    base_com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # pelvis CoM shift [m]
     kp_scale: float = 1.0
     kd_scale: float = 1.0
     pushes: list[Push] = field(default_factory=list)
+
+    def physical_parameters(self) -> dict[str, float]:
+        """The randomised values as one flat dict (what an asymmetric critic may see)."""
+        return {
+            "friction_scale": self.friction_scale,
+            "added_base_mass": self.added_base_mass,
+            "kp_scale": self.kp_scale,
+            "kd_scale": self.kd_scale,
+            "base_com_offset_x": self.base_com_offset[0],
+            "base_com_offset_y": self.base_com_offset[1],
+            "base_com_offset_z": self.base_com_offset[2],
+        }
 
 
 @dataclass
@@ -71,7 +85,12 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
 
     pelvis = spec.body(config.root_body)
     pelvis.add_freejoint(name="floating_base")
+    for body_name, factor in world.link_mass_scale.items():
+        body = spec.body(body_name)
+        body.mass *= factor
+        body.inertia = [factor * i for i in body.inertia]
     pelvis.mass += world.added_base_mass
+    pelvis.ipos = [a + b for a, b in zip(pelvis.ipos, world.base_com_offset, strict=True)]
 
     for joint in spec.joints:
         if joint.type == mujoco.mjtJoint.mjJNT_HINGE:

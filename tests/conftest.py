@@ -1,6 +1,11 @@
-from pathlib import Path
+import os
 
-import pytest
+# MuJoCo picks its GL backend at import: headless EGL for the render test (before any import).
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

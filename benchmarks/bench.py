@@ -1,0 +1,344 @@
+"""``kungfubot bench``: controllers x motions x seeds, the same rollout and the same metrics.
+
+Writes to the output folder:
+
+* ``results.json``: every rollout (or the error that stopped it), with its settings;
+* ``metrics.csv``: one row per controller x motion, mean and std over seeds;
+* ``metrics.md``: the paper's Table 1 layout, grouped by tier (easy / medium / hard),
+  mean +- std, the best value per column and tier in bold;
+* ``summary.png``: one bar chart per metric, controllers side by side per motion.
+
+A controller spec or motion that cannot be built (unknown name, missing checkpoint, a
+file that fails validation) becomes an error row in every output; the rest carry on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+import tomllib
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from motion.config import assets_dir
+
+METRICS = ("elr", "E_g_mpbpe_mm", "E_mpbpe_mm", "E_mpjpe_mrad", "E_mpjve", "E_mpbve", "E_mpbae", "E_contact")
+HEADERS = {
+    "elr": "ELR ↑",
+    "E_g_mpbpe_mm": "E_g-mpbpe ↓ (mm)",
+    "E_mpbpe_mm": "E_mpbpe ↓ (mm)",
+    "E_mpjpe_mrad": "E_mpjpe ↓ (1e-3 rad)",
+    "E_mpjve": "E_mpjve ↓ (1e-3 rad/step)",
+    "E_mpbve": "E_mpbve ↓ (mm/step)",
+    "E_mpbae": "E_mpbae ↓ (mm/step²)",
+    "E_contact": "E_contact ↓",
+}
+TIERS = ("easy", "medium", "hard", "unknown")
+MOTION_SUFFIXES = (".npz", ".pkl", ".csv")
+
+
+@dataclass
+class Job:
+    controller: str
+    motion: str
+    seed: int
+    init_noise: float
+    dr: bool
+    pushes: bool
+
+
+def default_controllers() -> list[str]:
+    """``pd``, ``qp`` and every RL / residual checkpoint shipped under ``assets/policies``."""
+    specs = ["pd", "qp"]
+    shipped = assets_dir() / "policies"
+    if shipped.is_dir():
+        for ckpt in sorted(shipped.glob("*/*.pt")):
+            kind = "residual" if "residual" in ckpt.parent.name else "rl"
+            specs.append(f"{kind}:{ckpt}")
+    return specs
+
+
+def expand_motions(items: list[str]) -> list[str]:
+    """Names, files and folders (every motion file inside) -> motion arguments."""
+    out = []
+    for item in items:
+        path = Path(item)
+        if path.is_dir():
+            out.extend(str(p) for p in sorted(path.iterdir()) if p.suffix in MOTION_SUFFIXES)
+        else:
+            out.append(item)
+    return out
+
+
+def motion_tier(motion, label: str) -> str:
+    if motion is not None and motion.meta.get("tier") in TIERS:
+        return motion.meta["tier"]
+    table = tomllib.loads((assets_dir() / "tiers.toml").read_text())["tiers"]
+    return table.get(Path(label).stem, "unknown")
+
+
+def run_job(job: Job) -> dict:
+    """One rollout, in a worker process. Never raises: errors become the row's ``error``."""
+    from benchmarks.controllers import make_controller
+    from motion.io import load_motion
+    from motion.metrics import tracking_metrics
+    from sim.randomization import DomainRandomization, pushes_only
+    from sim.rollout import rollout
+    from sim.world import WorldConfig
+
+    row = {"controller": job.controller, "motion": job.motion, "seed": job.seed, "tier": "unknown"}
+    motion = None
+    try:
+        motion = load_motion(job.motion)
+        row["tier"] = motion_tier(motion, job.motion)
+        rng = np.random.default_rng(10_000 + job.seed)
+        if job.dr:
+            world_config = DomainRandomization(pushes=job.pushes).sample(rng, motion.duration)
+        elif job.pushes:
+            world_config = pushes_only(rng, motion.duration)
+        else:
+            world_config = WorldConfig()
+        controller = make_controller(job.controller)
+        start = time.perf_counter()
+        traj = rollout(
+            controller, motion, seed=job.seed, world_config=world_config, init_dof_noise=job.init_noise
+        )
+        metrics = tracking_metrics(traj.achieved, traj.reference)
+        row.update(
+            fell=traj.fell,
+            elr=traj.elr,
+            frames=metrics.frames,
+            reference_frames=traj.reference.num_frames,
+            metrics=metrics.as_dict(),
+            stats=traj.stats,
+            wall_s=time.perf_counter() - start,
+            physical_parameters=world_config.physical_parameters(),
+        )
+    except Exception as exc:  # noqa: BLE001 -- reported as an error row, never dropped
+        if motion is None:
+            row["tier"] = motion_tier(None, job.motion)
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        row["traceback"] = traceback.format_exc(limit=3)
+    return row
+
+
+def aggregate(rows: list[dict]) -> list[dict]:
+    """One entry per controller x motion: mean and std of every metric, or the error."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["controller"], r["motion"]), []).append(r)
+    table = []
+    for (controller, motion), runs in groups.items():
+        ok = [r for r in runs if "error" not in r]
+        entry = {"controller": controller, "motion": motion, "tier": runs[0]["tier"], "seeds": len(runs)}
+        if not ok:
+            entry["error"] = runs[0]["error"]
+        else:
+            entry["fell"] = sum(r["fell"] for r in ok)
+            for key in METRICS:
+                values = np.array([r["elr"] if key == "elr" else r["metrics"][key] for r in ok], dtype=float)
+                entry[f"{key}_mean"] = float(np.mean(values))
+                entry[f"{key}_std"] = float(np.std(values))
+            errors = [r for r in runs if "error" in r]
+            if errors:
+                entry["error"] = f"{len(errors)} of {len(runs)} seeds failed: {errors[0]['error']}"
+        table.append(entry)
+    tier_rank = {t: i for i, t in enumerate(TIERS)}
+    table.sort(key=lambda e: (tier_rank.get(e["tier"], 9), Path(e["motion"]).stem, e["controller"]))
+    return table
+
+
+def write_csv(table: list[dict], path: Path) -> None:
+    columns = ["tier", "motion", "controller", "seeds", "fell"]
+    columns += [f"{k}_{s}" for k in METRICS for s in ("mean", "std")] + ["error"]
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for entry in table:
+            writer.writerow({c: entry.get(c, "") for c in columns})
+
+
+def _best(entries: list[dict], key: str) -> float | None:
+    values = [e[f"{key}_mean"] for e in entries if f"{key}_mean" in e and np.isfinite(e[f"{key}_mean"])]
+    if not values:
+        return None
+    return max(values) if key == "elr" else min(values)
+
+
+def markdown_table(table: list[dict], title: str = "") -> str:
+    lines = [f"### {title}", ""] if title else []
+    lines.append("| tier | motion | controller | " + " | ".join(HEADERS[k] for k in METRICS) + " |")
+    lines.append("|---|---|---|" + "---|" * len(METRICS))
+    for tier in TIERS:
+        entries = [e for e in table if e["tier"] == tier]
+        for motion in dict.fromkeys(e["motion"] for e in entries):
+            group = [e for e in entries if e["motion"] == motion]
+            best = {k: _best(group, k) for k in METRICS}
+            for e in group:
+                cells = []
+                for k in METRICS:
+                    if f"{k}_mean" not in e:
+                        cells.append("error" if k == "elr" else "")
+                        continue
+                    text = (
+                        f"{e[f'{k}_mean']:.3g} ± {e[f'{k}_std']:.2g}"
+                        if k != "elr"
+                        else f"{e[f'{k}_mean']:.3f}"
+                    )
+                    cells.append(f"**{text}**" if len(group) > 1 and e[f"{k}_mean"] == best[k] else text)
+                name = Path(motion).stem
+                controller = e["controller"] if len(e["controller"]) < 40 else "…" + e["controller"][-37:]
+                lines.append(f"| {tier} | {name} | {controller} | " + " | ".join(cells) + " |")
+    errors = [e for e in table if "error" in e]
+    if errors:
+        lines += ["", "Errors:", ""]
+        lines += [f"- `{e['controller']}` on `{Path(e['motion']).stem}`: {e['error']}" for e in errors]
+    return "\n".join(lines) + "\n"
+
+
+def summary_plot(table: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    controllers = list(dict.fromkeys(e["controller"] for e in table))
+    motions = list(dict.fromkeys(e["motion"] for e in table))
+    fig, axes = plt.subplots(2, 4, figsize=(18, 7.5))
+    width = 0.8 / max(len(controllers), 1)
+    x = np.arange(len(motions))
+    for ax, key in zip(axes.ravel(), METRICS, strict=True):
+        for i, controller in enumerate(controllers):
+            means, stds = [], []
+            for motion in motions:
+                e = next((e for e in table if e["controller"] == controller and e["motion"] == motion), {})
+                means.append(e.get(f"{key}_mean", np.nan))
+                stds.append(e.get(f"{key}_std", 0.0))
+            label = controller if len(controller) < 30 else "…" + controller[-27:]
+            ax.bar(
+                x + (i - (len(controllers) - 1) / 2) * width, means, width, yerr=stds, label=label, capsize=2
+            )
+        ax.set_title(HEADERS[key])
+        ax.set_xticks(x, [Path(m).stem[:14] for m in motions], rotation=30, ha="right", fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(
+        "kungfubot bench: mean ± std over seeds (bodies: 24 metric bodies; only frames before a fall)"
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run_bench(
+    controllers: list[str],
+    motions: list[str],
+    seeds: int,
+    out: Path,
+    workers: int = 1,
+    init_noise: float = 0.02,
+    dr: bool = False,
+    pushes: bool = False,
+    command: str = "",
+    progress: bool = True,
+) -> list[dict]:
+    jobs = [Job(c, m, s, init_noise, dr, pushes) for m in motions for c in controllers for s in range(seeds)]
+    rows: list[dict] = []
+    start = time.perf_counter()
+    bar = tqdm(total=len(jobs), desc="bench", disable=not progress)
+    if workers <= 1:
+        for job in jobs:
+            rows.append(run_job(job))
+            bar.update()
+    else:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for future in as_completed([pool.submit(run_job, job) for job in jobs]):
+                rows.append(future.result())
+                bar.update()
+    bar.close()
+    wall = time.perf_counter() - start
+    order = {(j.controller, j.motion, j.seed): i for i, j in enumerate(jobs)}
+    rows.sort(key=lambda r: order[(r["controller"], r["motion"], r["seed"])])
+    table = aggregate(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {
+        "command": command,
+        "controllers": controllers,
+        "motions": motions,
+        "seeds": seeds,
+        "workers": workers,
+        "init_noise": init_noise,
+        "domain_randomization": dr,
+        "pushes": pushes,
+        "wall_s": wall,
+        "cpu": os.cpu_count(),
+    }
+    (out / "results.json").write_text(json.dumps({"settings": settings, "rollouts": rows}, indent=1))
+    write_csv(table, out / "metrics.csv")
+    md = markdown_table(table)
+    (out / "metrics.md").write_text(f"Produced by `{command}` in {wall:.0f} s.\n\n" + md)
+    summary_plot(table, out / "summary.png")
+    return table
+
+
+QUICK_MOTIONS = ["slow_squat"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="kungfubot bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--motions", nargs="+", help="names, files or folders (default: the built-in set)")
+    parser.add_argument(
+        "--controllers", nargs="+", help="controller specs (default: pd, qp, shipped checkpoints)"
+    )
+    parser.add_argument("--onnx", nargs="+", default=[], help="ONNX policies to add as onnx:PATH")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument(
+        "--init-noise", type=float, default=0.02, help="initial joint perturbation [rad], per seed"
+    )
+    parser.add_argument("--dr", action="store_true", help="domain randomisation on (PBHC Table 7 ranges)")
+    parser.add_argument("--pushes", action="store_true", help="random pushes (0.1 m/s every 5-10 s)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench"))
+    parser.add_argument(
+        "--quick", action="store_true", help="small preset: pd and qp on slow_squat, 1 seed, 3 s"
+    )
+    args = parser.parse_args(argv)
+    from motion.io import builtin_motions
+
+    command = "kungfubot bench " + " ".join(argv if argv is not None else sys.argv[1:])
+    if args.quick:
+        controllers = args.controllers or ["pd", "qp"]
+        motions = expand_motions(args.motions or QUICK_MOTIONS)
+        seeds = 1
+    else:
+        controllers = args.controllers or default_controllers()
+        motions = expand_motions(args.motions or builtin_motions())
+        seeds = args.seeds
+    controllers = controllers + [f"onnx:{p}" for p in args.onnx]
+    table = run_bench(
+        controllers,
+        motions,
+        seeds,
+        args.out,
+        workers=args.workers,
+        init_noise=args.init_noise,
+        dr=args.dr,
+        pushes=args.pushes,
+        command=command,
+    )
+    print(markdown_table(table))
+    print(f"wrote {args.out}/results.json, metrics.csv, metrics.md, summary.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""kungfubot bench --quick (all four outputs, error rows), the analysis notebook, render."""
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import nbformat
+import pytest
+from nbclient import NotebookClient
+
+from benchmarks.bench import main as bench_main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def quick_bench(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    assert bench_main(["--quick", "--out", str(out)]) == 0
+    return out
+
+
+def test_quick_bench_writes_all_outputs(quick_bench):
+    for name in ("results.json", "metrics.csv", "metrics.md", "summary.png"):
+        assert (quick_bench / name).stat().st_size > 0, name
+    rows = list(csv.DictReader((quick_bench / "metrics.csv").open()))
+    by_controller = {r["controller"]: r for r in rows}
+    assert set(by_controller) == {"pd", "qp"}
+    assert float(by_controller["qp"]["elr_mean"]) == 1.0
+    assert float(by_controller["qp"]["E_mpbpe_mm_mean"]) < float(by_controller["pd"]["E_mpbpe_mm_mean"])
+    md = (quick_bench / "metrics.md").read_text()
+    assert "| easy | slow_squat | qp | **1.000**" in md  # best ELR in bold
+
+
+def test_bad_inputs_become_error_rows(tmp_path):
+    bad = tmp_path / "broken.npz"
+    bad.write_bytes(b"not a zip file")
+    out = tmp_path / "bench"
+    args = [
+        "--quick",
+        "--motions",
+        "slow_squat",
+        str(bad),
+        "--controllers",
+        "pd",
+        "magic",
+        "onnx:missing.onnx",
+    ]
+    assert bench_main([*args, "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())["rollouts"]
+    assert len(results) == 6  # 3 controllers x 2 motions, nothing dropped
+    ok = [r for r in results if "error" not in r]
+    assert [(r["controller"], Path(r["motion"]).name) for r in ok] == [("pd", "slow_squat")]
+    errors = {(r["controller"], Path(r["motion"]).name): r["error"] for r in results if "error" in r}
+    assert "unknown controller" in errors[("magic", "slow_squat")]
+    assert "missing.onnx" in errors[("onnx:missing.onnx", "slow_squat")]
+    assert "broken.npz" in errors[("pd", "broken.npz")]
+    md = (out / "metrics.md").read_text()
+    assert "Errors:" in md and "magic" in md and "broken" in md
+
+
+def test_analysis_notebook_runs_top_to_bottom(quick_bench, tmp_path, monkeypatch):
+    figures = tmp_path / "figures"
+    monkeypatch.setenv("KUNGFUBOT_BENCH", str(quick_bench))
+    monkeypatch.setenv("KUNGFUBOT_FIGURES", str(figures))
+    notebook = nbformat.read(ROOT / "notebooks" / "analysis.ipynb", as_version=4)
+    NotebookClient(
+        notebook,
+        timeout=300,
+        kernel_name="python3",
+        resources={"metadata": {"path": str(ROOT / "notebooks")}},
+    ).execute()
+    for name in ("bars_per_metric.png", "tracking_curve.png", "elr_distribution.png"):
+        assert (figures / name).stat().st_size > 0, name
+
+
+def test_render_writes_a_playable_mp4(tmp_path):
+    from benchmarks.render import NO_GL_EXIT
+    from benchmarks.render import main as render_main
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = tmp_path / "squat.mp4"
+    rc = render_main(
+        [
+            "slow_squat",
+            "--controller",
+            "qp",
+            "--out",
+            str(out),
+            "--seconds",
+            "0.6",
+            "--width",
+            "160",
+            "--height",
+            "120",
+        ]
+    )
+    if rc == NO_GL_EXIT:
+        pytest.skip("no OpenGL context on this machine")
+    assert rc == 0
+    import imageio.v2 as imageio
+
+    reader = imageio.get_reader(out)
+    frames = reader.count_frames()
+    assert frames >= 10
+    assert reader.get_data(frames - 1).shape == (120, 160, 3)
