@@ -66,7 +66,7 @@ class QPSolver:
             qp = proxqp.dense.QP(n, n_eq, n_in, True)
             qp.settings.eps_abs = eps
             qp.settings.eps_rel = 0.0
-            qp.settings.max_iter = 1000
+            qp.settings.max_iter = 300  # successful solves take 2-40; bounds the cost of a failing one
             qp.settings.verbose = False
             # Warm start from the previous primal solution. (WARM_START_WITH_PREVIOUS_RESULT,
             # which also reuses the duals, reported false primal infeasibility after
