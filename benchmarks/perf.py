@@ -81,6 +81,28 @@ def measure_qp(backends: list[str], motion_name: str = "front_kick", steps: int 
     return rows
 
 
+def measure_retarget(frames: int = 300) -> dict:
+    """Retargeting speed [frames/s] on the robot's own FK of a built-in motion (known answer)."""
+    from motion.io import load_motion
+    from motion.retarget import RetargetConfig, Retargeter
+    from motion.robot import default_robot
+
+    motion = load_motion("front_kick").slice(0, frames)
+    retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0))
+    positions = default_robot().body_positions(
+        motion.root_pos, motion.root_quat, motion.dof_pos, tuple(retargeter.frames)
+    )
+    joints = {f: positions[:, i] for i, f in enumerate(retargeter.frames)}
+    start = time.perf_counter()
+    result = retargeter.retarget(joints, motion.fps)
+    wall = time.perf_counter() - start
+    return {
+        "frames": motion.num_frames,
+        "frames_per_s": motion.num_frames / wall,
+        "residual_mm": float(result.residual_mm.mean()),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot perf", description=__doc__)
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing")
@@ -91,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="BACKEND",
         help="also time the QP controller with these backends (default: all installed)",
     )
+    parser.add_argument("--retarget", action="store_true", help="also time the retargeting IK")
     args = parser.parse_args(argv)
     r = measure(args.steps, args.repeats)
     print(f"world: {r['physics_hz']} Hz physics, {r['control_hz']} Hz control, median of {args.repeats} runs")
@@ -98,6 +121,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"World.step per substep  {r['world_us_per_physics_step']:8.2f} us")
     print(f"ratio (ours / bare)     {r['ratio']:8.2f}")
     print(f"real-time factor (ours) {r['world_realtime_factor']:8.1f} x")
+    if args.retarget:
+        rt = measure_retarget()
+        print(
+            f"\nretargeting (front_kick, {rt['frames']} frames, robot FK targets): "
+            f"{rt['frames_per_s']:.0f} frames/s, mean residual {rt['residual_mm']:.2f} mm"
+        )
     if args.qp is not None:
         import qpsolvers
 

@@ -33,6 +33,42 @@ def info(motion: RobotMotion, source: str) -> str:
     return "\n".join(lines)
 
 
+def _process(args) -> int:
+    import json
+
+    from motion.io.bvh import read_bvh
+    from motion.pipeline import PipelineConfig, process
+
+    human = read_bvh(args.src)
+    config = PipelineConfig(
+        skeleton=args.skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale
+    )
+    motion, report = process(human, config)
+    motion.save(args.out)
+    f, r, c, k = report["filter"], report["retarget"], report["correction"], report["contact"]
+    print(
+        f"{args.src}: {report['human_frames']} frames @ {report['human_fps']:g} fps -> {args.out}: "
+        f"{motion.num_frames} frames @ {motion.fps:g} fps"
+    )
+    print(
+        f"  physics filter: {'ACCEPTED' if f['accepted'] else 'REJECTED'} ({f['reason']}); "
+        f"stable {f['stable_fraction']:.0%} of frames"
+    )
+    print(
+        f"  contact: left {k['left_fraction']:.0%}, right {k['right_fraction']:.0%}, flight frames {k['flight_frames']}"
+    )
+    print(f"  correction: root shifted {c['shift_mm_mean']:.1f} mm on average (max {c['shift_mm_max']:.1f})")
+    print(
+        f"  retargeting: scale {r['scale']:.3f}, residual {r['residual_mm_mean']:.1f} mm mean, "
+        f"{r['residual_mm_max']:.1f} mm max"
+    )
+    if args.report:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(report, indent=1))
+        print(f"  report: {args.report}")
+    return 1 if args.strict and not f["accepted"] else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from motion.io import load_motion, save_motion
 
@@ -44,6 +80,21 @@ def main(argv: list[str] | None = None) -> int:
     p_import.add_argument("--fps", type=float, help="resample to this rate")
     p_info = sub.add_parser("info", help="summary and validation of a motion file or built-in name")
     p_info.add_argument("file")
+    p_proc = sub.add_parser(
+        "process", help="human motion (.bvh) -> filtered, retargeted, corrected G1 motion"
+    )
+    p_proc.add_argument("src")
+    p_proc.add_argument("--out", required=True, type=Path)
+    p_proc.add_argument("--report", type=Path, help="write the step-by-step report as JSON")
+    p_proc.add_argument("--skeleton", default="cmu", help="cmu | lafan | smpl (assets/skeletons.toml)")
+    p_proc.add_argument("--scale", type=float, help="human-to-robot scale (default: leg-length ratio)")
+    p_proc.add_argument("--fps", type=float, default=50.0)
+    p_proc.add_argument(
+        "--transition", type=float, default=0.5, help="seconds of blend from/to the default pose"
+    )
+    p_proc.add_argument(
+        "--strict", action="store_true", help="exit 1 when the physics filter rejects the motion"
+    )
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     args = parser.parse_args(argv)
@@ -57,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {out}: {motion.num_frames} frames @ {motion.fps:g} fps")
         elif args.command == "info":
             print(info(load_motion(args.file), args.file))
+        elif args.command == "process":
+            return _process(args)
         elif args.command == "builtins":
             from motion.builtin import write_builtins
 

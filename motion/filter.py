@@ -1,0 +1,143 @@
+"""Physics-based filtering of human motion (paper Eq. 1): CoM-CoP stability.
+
+Per frame ``t``: ``Delta d_t = || p_CoM_xy - p_CoP_xy ||`` and the frame is stable iff
+``Delta d_t < eps_stab`` (default 0.1 m). A sequence is accepted iff its first and last
+frames are stable and its longest run of unstable frames is shorter than ``eps_N``
+(default 100 frames).
+
+Body model: no SMPL files are needed. The body is a segment model on the skeleton's
+joints with the mass fractions and segment CoM positions of de Leva (1996, "Adjustments to
+Zatsiorsky-Seluyanov's segment inertia parameters", J. Biomech. 29(9), male values); the
+skeleton's joints stand in for de Leva's endpoints (e.g. the neck joint for cervicale, the
+head joint for the vertex, the wrist for the hand's centre), which is the approximation.
+CoP estimator (IPMAN-like soft contact on a two-point foot): each foot contributes a heel
+point (under the ankle) and its toe joint, each pressing with a weight that falls linearly
+from 1 on the floor to 0 at ``contact_height`` above it; the CoP is the pressure-weighted
+mean of those points. A frame where no point presses (flight) has no CoP and counts as
+unstable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# (segment, proximal role, distal role, mass fraction, CoM fraction from the proximal end)
+DE_LEVA_SEGMENTS = (
+    ("head_neck", "neck", "head", 0.0694, 0.5),
+    ("trunk", "neck", "pelvis", 0.4346, 0.4486),  # from cervicale towards mid-hip
+    ("left_upper_arm", "left_shoulder", "left_elbow", 0.0271, 0.5772),
+    ("left_forearm", "left_elbow", "left_wrist", 0.0162, 0.4574),
+    ("left_hand", "left_wrist", "left_wrist", 0.0061, 0.0),
+    ("right_upper_arm", "right_shoulder", "right_elbow", 0.0271, 0.5772),
+    ("right_forearm", "right_elbow", "right_wrist", 0.0162, 0.4574),
+    ("right_hand", "right_wrist", "right_wrist", 0.0061, 0.0),
+    ("left_thigh", "left_hip", "left_knee", 0.1416, 0.4095),
+    ("left_shank", "left_knee", "left_ankle", 0.0433, 0.4459),
+    ("left_foot", "left_ankle", "left_toe", 0.0137, 0.4415),
+    ("right_thigh", "right_hip", "right_knee", 0.1416, 0.4095),
+    ("right_shank", "right_knee", "right_ankle", 0.0433, 0.4459),
+    ("right_foot", "right_ankle", "right_toe", 0.0137, 0.4415),
+)
+
+
+@dataclass
+class FilterConfig:
+    eps_stab: float = 0.1  # m
+    eps_n: int = 100  # frames
+    contact_height: float = 0.05  # m above the clip's floor at which a sole point stops pressing
+
+
+@dataclass
+class FilterReport:
+    accepted: bool
+    reason: str
+    delta_d: np.ndarray  # (T,) CoM-CoP distance [m], nan where no CoP
+    stable: np.ndarray  # (T,) bool
+    com: np.ndarray  # (T, 3)
+    cop: np.ndarray  # (T, 2), nan where no CoP
+    longest_unstable_run: int
+    config: FilterConfig = field(default_factory=FilterConfig)
+
+    def summary(self) -> dict:
+        finite = np.isfinite(self.delta_d)
+        return {
+            "accepted": self.accepted,
+            "reason": self.reason,
+            "stable_fraction": float(self.stable.mean()),
+            "longest_unstable_run": self.longest_unstable_run,
+            "delta_d_mean_m": float(np.nanmean(self.delta_d)) if finite.any() else None,
+            "frames_without_cop": int((~finite).sum()),
+            "eps_stab": self.config.eps_stab,
+            "eps_n": self.config.eps_n,
+        }
+
+
+def segment_com(joints: dict[str, np.ndarray]) -> np.ndarray:
+    """Whole-body CoM (T, 3) of the de Leva segment model; ``joints`` maps roles to (T, 3)."""
+    total = np.zeros_like(next(iter(joints.values())))
+    mass = 0.0
+    for _, proximal, distal, fraction, along in DE_LEVA_SEGMENTS:
+        p, d = joints[proximal], joints[distal]
+        total += fraction * (p + along * (d - p))
+        mass += fraction
+    return total / mass
+
+
+def sole_points(joints: dict[str, np.ndarray]) -> np.ndarray:
+    """Heel and toe points of both feet (T, 4, 3). The heel lies under the ankle, lower by the
+    ankle's smallest height above the clip's floor (when the heel is down)."""
+    floor = min(joints[r][:, 2].min() for r in ("left_toe", "right_toe", "left_ankle", "right_ankle"))
+    points = []
+    for side in ("left", "right"):
+        ankle, toe = joints[f"{side}_ankle"], joints[f"{side}_toe"]
+        heel = ankle.copy()
+        heel[:, 2] -= ankle[:, 2].min() - floor
+        points += [heel, toe]
+    return np.stack(points, axis=1)
+
+
+def pressure_cop(joints: dict[str, np.ndarray], contact_height: float) -> np.ndarray:
+    """CoP (T, 2) from the feet's heel and toe points; nan where none presses."""
+    points = sole_points(joints)
+    floor = points[..., 2].min()
+    weight = np.clip(1.0 - (points[..., 2] - floor) / contact_height, 0.0, 1.0)
+    total = weight.sum(axis=1)
+    cop = np.full((len(points), 2), np.nan)
+    pressing = total > 1e-9
+    cop[pressing] = (weight[pressing, :, None] * points[pressing, :, :2]).sum(axis=1) / total[pressing, None]
+    return cop
+
+
+def longest_run(mask: np.ndarray) -> int:
+    best = run = 0
+    for value in mask:
+        run = run + 1 if value else 0
+        best = max(best, run)
+    return best
+
+
+def stability_filter(joints: dict[str, np.ndarray], config: FilterConfig | None = None) -> FilterReport:
+    """Eq. 1 on a human motion given as role -> (T, 3) joint positions (Z-up, metres)."""
+    config = config or FilterConfig()
+    com = segment_com(joints)
+    cop = pressure_cop(joints, config.contact_height)
+    delta = np.linalg.norm(com[:, :2] - cop, axis=1)
+    stable = np.isfinite(delta) & (delta < config.eps_stab)
+    run = longest_run(~stable)
+    if not stable[0]:
+        accepted, reason = (
+            False,
+            f"first frame unstable (Delta d = {delta[0]:.3f} m >= eps_stab {config.eps_stab} m)",
+        )
+    elif not stable[-1]:
+        accepted, reason = (
+            False,
+            f"last frame unstable (Delta d = {delta[-1]:.3f} m >= eps_stab {config.eps_stab} m)",
+        )
+    elif run >= config.eps_n:
+        accepted, reason = False, f"{run} consecutive unstable frames (eps_N = {config.eps_n})"
+    else:
+        accepted, reason = True, f"stable: longest unstable run {run} < eps_N = {config.eps_n}"
+    return FilterReport(accepted, reason, delta, stable, com, cop, run, config)

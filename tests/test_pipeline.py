@@ -1,0 +1,121 @@
+"""Motion pipeline steps on cases with known answers."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from motion.contact import pbhc_contact_mask
+from motion.correct import correct_height, lowest_sole_height
+from motion.filter import FilterConfig, stability_filter
+from motion.io import load_motion
+from motion.retarget import RetargetConfig, Retargeter
+from motion.robot import default_robot
+
+
+def test_retargeting_the_robots_own_fk_recovers_its_joints():
+    motion = load_motion("front_kick").slice(0, 150)
+    retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0))
+    robot = default_robot()
+    positions = robot.body_positions(
+        motion.root_pos, motion.root_quat, motion.dof_pos, tuple(retargeter.frames)
+    )
+    result = retargeter.retarget({f: positions[:, i] for i, f in enumerate(retargeter.frames)}, motion.fps)
+    assert np.abs(result.motion.dof_pos - motion.dof_pos).mean() <= 0.05
+    assert result.residual_mm.max() < 5.0
+    np.testing.assert_allclose(result.motion.root_pos, motion.root_pos, atol=0.01)
+
+
+def _standing_human(frames: int, com_shift: np.ndarray) -> dict[str, np.ndarray]:
+    """A stick figure with feet at +-0.1 m; ``com_shift`` (T, 2) moves everything above the ankles."""
+    base = {
+        "pelvis": [0, 0, 0.95], "neck": [0, 0, 1.45], "head": [0, 0, 1.6],
+        "left_hip": [0, 0.1, 0.9], "left_knee": [0, 0.1, 0.5], "left_ankle": [0, 0.1, 0.08], "left_toe": [0.15, 0.1, 0.02],
+        "right_hip": [0, -0.1, 0.9], "right_knee": [0, -0.1, 0.5], "right_ankle": [0, -0.1, 0.08], "right_toe": [0.15, -0.1, 0.02],
+        "left_shoulder": [0, 0.2, 1.4], "left_elbow": [0, 0.25, 1.15], "left_wrist": [0, 0.25, 0.9],
+        "right_shoulder": [0, -0.2, 1.4], "right_elbow": [0, -0.25, 1.15], "right_wrist": [0, -0.25, 0.9],
+    }  # fmt: skip
+    out = {}
+    for role, p in base.items():
+        x = np.tile(np.array(p, float), (frames, 1))
+        if "ankle" not in role and "toe" not in role:
+            x[:, :2] += com_shift
+        out[role] = x
+    return out
+
+
+def test_filter_rejects_a_long_unstable_run_and_accepts_a_short_one():
+    cfg = FilterConfig(eps_stab=0.1, eps_n=20)
+    frames = 100
+    shift = np.zeros((frames, 2))
+    shift[30:60, 0] = 0.5  # the upper body leans 0.5 m forward for 30 frames: CoM far from the CoP
+    rejected = stability_filter(_standing_human(frames, shift), cfg)
+    assert not rejected.accepted and rejected.longest_unstable_run >= 20
+    assert "consecutive unstable frames" in rejected.reason
+    shift[:] = 0.0
+    shift[30:40, 0] = 0.5  # 10 frames only
+    accepted = stability_filter(_standing_human(frames, shift), cfg)
+    assert accepted.accepted, accepted.reason
+    assert accepted.longest_unstable_run == 10
+    shift[:] = 0.0
+    shift[0, 0] = 0.5
+    assert "first frame" in stability_filter(_standing_human(frames, shift), cfg).reason
+
+
+def test_a_motion_lifted_5_cm_is_corrected_to_touch_the_ground():
+    motion = load_motion("slow_squat")
+    lifted = replace(motion, root_pos=motion.root_pos + [0.0, 0.0, 0.05])
+    assert lowest_sole_height(lifted).min(axis=1) == pytest.approx(0.05, abs=1e-9)
+    corrected, report = correct_height(lifted)
+    np.testing.assert_allclose(lowest_sole_height(corrected).min(axis=1), 0.0, atol=1e-9)
+    assert report.shift_mm_mean == pytest.approx(50.0, abs=1e-6)
+
+
+def test_contact_mask_on_a_synthetic_stepping_sequence():
+    """Feet alternate: each foot stands 20 frames, then swings 10 frames (raised, moving)."""
+    frames = 120  # at 30 fps, the rate Eq. 2 thresholds are defined at
+    feet = np.zeros((frames, 2, 3))
+    truth = np.ones((frames, 2))
+    feet[:, 0, 2] = feet[:, 1, 2] = 0.05
+    for foot, offset in ((0, 0), (1, 15)):
+        x = 0.0
+        for t in range(frames):
+            phase = (t + offset) % 30
+            if phase >= 20:  # swing: 0.06 m per frame forward, 0.25 m up at mid-swing
+                x += 0.06
+                feet[t, foot, 2] = 0.05 + 0.25 * np.sin(np.pi * (phase - 19) / 11)
+                truth[t, foot] = 0.0
+            feet[t, foot, 0] = x
+    mask = pbhc_contact_mask(feet)
+    # the last stance frame before a swing sees the displacement into the swing: one frame of slack
+    agree = (mask == truth).mean()
+    assert agree > 0.93
+    assert ((mask == 1) & (truth == 1)).sum() >= 0.9 * truth.sum()
+
+
+@pytest.mark.parametrize("clip", ["scaled_131_01", "scaled_131_03"])
+def test_process_cmu_bvh_end_to_end(shared_data, tmp_path, clip):
+    import json
+
+    from benchmarks.cli import main
+    from benchmarks.track import track
+    from motion.format import RobotMotion
+
+    out, report_path = tmp_path / f"{clip}.npz", tmp_path / f"{clip}.json"
+    src = shared_data / "cmu_bvh" / f"{clip}.bvh"
+    assert main(["motion", "process", str(src), "--out", str(out), "--report", str(report_path)]) == 0
+    motion = RobotMotion.load(out)
+    report = json.loads(report_path.read_text())
+    assert isinstance(report["filter"]["accepted"], bool) and report["filter"]["reason"]
+    assert report["retarget"]["residual_mm_mean"] < 80.0
+    assert len(report["retarget"]["residual_mm_per_frame"]) == report["frames"] - 2 * 25  # minus transitions
+    # stance soles on the floor after correction; flight frames have no contact on either foot
+    low = lowest_sole_height(motion)
+    stance = motion.contact_mask > 0.5
+    assert np.median(np.abs(low[stance])) < 0.01
+    flight = (low > 0.03).all(axis=1)
+    assert (motion.contact_mask[flight] == 0).all()
+    if clip == "scaled_131_03":
+        assert flight.sum() > 0  # the hop leaves the ground
+    result = track(motion, "pd", seeds=1)  # a controller can run it
+    assert result["rollouts"][0]["frames"] > 10
