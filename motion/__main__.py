@@ -62,6 +62,11 @@ def _process(args) -> int:
         f"  retargeting: scale {r['scale']:.3f}, residual {r['residual_mm_mean']:.1f} mm mean, "
         f"{r['residual_mm_max']:.1f} mm max"
     )
+    fe = report["feasibility"]
+    print(
+        f"  robot feasibility: {fe['flagged_frames']} frames flagged ({fe['zmp_outside_frames']} ZMP outside the "
+        f"support, {fe['torque_over_limit_frames']} over a torque limit; peak torque {fe['torque_ratio_max']:.1f}x limit)"
+    )
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(report, indent=1))

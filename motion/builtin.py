@@ -110,9 +110,14 @@ def pin_stance_feet(
     was_in_contact = [False, False]
     for t in range(len(dof_pos)):
         stance = [k for k in range(2) if contact[t, k] > 0.5]
-        # initial guess: authored joints, pelvis carried by a stance foot that has a target
+        # initial guess: the legs continue from the previous solution by the authored
+        # increment (so corrections made in double support do not snap away at lift-off),
+        # the rest is authored; the pelvis is then carried by a stance foot with a target
         q_prev = q.copy()
-        q = robot.configuration(q_prev[:3], np.r_[q_prev[6], q_prev[3:6]], dof_pos[t])
+        guess = dof_pos[t].copy()
+        if t:
+            guess[:12] = dof_out[t - 1, :12] + dof_pos[t, :12] - dof_pos[t - 1, :12]
+        q = robot.configuration(q_prev[:3], np.r_[q_prev[6], q_prev[3:6]], guess)
         for k in range(2):
             if k in stance and not was_in_contact[k]:
                 place(q_prev if t else q)
@@ -121,7 +126,7 @@ def pin_stance_feet(
         anchored = [k for k in stance if targets[k] is not None]
         if anchored:
             k = anchored[0]
-            q_rel = robot.configuration(np.zeros(3), np.array([1.0, 0, 0, 0]), dof_pos[t])
+            q_rel = robot.configuration(np.zeros(3), np.array([1.0, 0, 0, 0]), guess)
             place(q_rel)
             pelvis = targets[k] * data.oMf[feet[k]].inverse()
             q[:3] = pelvis.translation

@@ -5,7 +5,8 @@
 3. foot contact masks (``motion.contact``, Eq. 2) on the robot's ankles;
 4. height correction and EMA smoothing (``motion.correct``, Eq. 3);
 5. transitions from and back to the default pose;
-6. validation, and a report of every step.
+6. validation, robot-side feasibility (``motion.feasibility``: ZMP and joint torques), and
+   a report of every step.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from motion.contact import pbhc_contact_mask
 from motion.correct import add_transitions, correct_height
+from motion.feasibility import check_feasibility
 from motion.filter import FilterConfig, stability_filter
 from motion.format import RobotMotion
 from motion.human import HumanMotion
@@ -99,6 +101,7 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
     motion = add_transitions(motion, config.transition_seconds)
     motion = replace(motion, meta={**motion.meta, "source": human.name, "filter_accepted": verdict.accepted})
     motion.validate(human.name)
+    report["feasibility"] = check_feasibility(motion).summary()
     report["frames"] = motion.num_frames
     report["fps"] = motion.fps
     return motion, report

@@ -81,6 +81,24 @@ class RobotModel:
                 rot[t, k] = placement.rotation
         return (pos[0], rot[0]) if single else (pos, rot)
 
+    def trajectory_derivatives(
+        self, root_pos: np.ndarray, root_quat: np.ndarray, dof_pos: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pinocchio q (T, nq), v (T, nv) and a (T, nv) of a sampled trajectory.
+
+        v by central differences on the configuration manifold (``pin.difference``; the
+        free-flyer part in the pelvis frame), a by central differences of v.
+        """
+        n = len(root_pos)
+        qs = np.array([self.configuration(root_pos[t], root_quat[t], dof_pos[t]) for t in range(n)])
+        vs = np.zeros((n, self.model.nv))
+        for t in range(n):
+            a, b = max(t - 1, 0), min(t + 1, n - 1)
+            if b > a:
+                vs[t] = pin.difference(self.model, qs[a], qs[b]) / ((b - a) * dt)
+        acc = np.gradient(vs, dt, axis=0) if n > 1 else np.zeros_like(vs)
+        return qs, vs, acc
+
     def body_positions(self, root_pos, root_quat, dof_pos, bodies=None) -> np.ndarray:
         return self.body_poses(root_pos, root_quat, dof_pos, bodies)[0]
 

@@ -119,3 +119,25 @@ def test_process_cmu_bvh_end_to_end(shared_data, tmp_path, clip):
         assert flight.sum() > 0  # the hop leaves the ground
     result = track(motion, "pd", seeds=1)  # a controller can run it
     assert result["rollouts"][0]["frames"] > 10
+
+
+def test_feasibility_passes_builtins_and_flags_an_impossible_sway():
+    from motion.feasibility import check_feasibility
+
+    for name in ("slow_squat", "front_kick"):
+        report = check_feasibility(load_motion(name))
+        assert not report.flagged.any(), name
+        assert report.torque_ratio.max() < 1.0
+    # the whole standing robot shaken +-0.1 m at 2 Hz: the cart-table ZMP swings
+    # c_z * a / g ~ 0.7 * 15.8 / 9.81 ~ 1.1 m, far outside the feet
+    stand = load_motion("slow_squat").slice(0, 100)
+    t = np.arange(stand.num_frames) / stand.fps
+    sway = replace(
+        stand,
+        root_pos=np.tile(stand.root_pos[0], (stand.num_frames, 1)),
+        dof_pos=np.tile(stand.dof_pos[0], (stand.num_frames, 1)),
+    )
+    sway.root_pos[:, 0] += 0.1 * np.sin(2 * np.pi * 2.0 * t)
+    report = check_feasibility(sway)
+    assert report.flagged.mean() > 0.5
+    assert np.nanmax(report.zmp_outside_m) > 0.5

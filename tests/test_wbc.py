@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from benchmarks.track import track
+from motion import support
 from motion.io import load_motion
 from sim.command import Command
 from sim.rollout import rollout
 from sim.world import Push, World, WorldConfig
-from wbc import support
 from wbc.controller import QPConfig, QPController
 
 

@@ -21,12 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from motion import support
 from motion.contact import stance_mask
 from motion.format import RobotMotion
 from motion.robot import RobotModel
 from sim.command import Command, State
 from wbc import constraints as cons
-from wbc import support
 from wbc.dynamics import DynamicsState, state_to_pinocchio
 from wbc.qp import INF, QPProblem, QPSolver
 from wbc.tasks import AngularMomentumTask, ComTask, FramePoseTask, OrientationTask, PostureTask, Task
@@ -82,17 +82,8 @@ class _Reference:
 
 def reference_from_motion(robot: RobotModel, motion: RobotMotion, frame_ids: list[int]) -> _Reference:
     model, data = robot.model, robot.model.createData()
-    dt = motion.dt
     n = motion.num_frames
-    qs = np.array(
-        [robot.configuration(motion.root_pos[t], motion.root_quat[t], motion.dof_pos[t]) for t in range(n)]
-    )
-    vs = np.zeros((n, model.nv))
-    for t in range(n):
-        a, b = max(t - 1, 0), min(t + 1, n - 1)
-        if b > a:
-            vs[t] = pin.difference(model, qs[a], qs[b]) / ((b - a) * dt)
-    acc = np.gradient(vs, dt, axis=0) if n > 1 else np.zeros_like(vs)
+    qs, vs, acc = robot.trajectory_derivatives(motion.root_pos, motion.root_quat, motion.dof_pos, motion.dt)
     com, com_vel, com_acc = (np.zeros((n, 3)) for _ in range(3))
     frames = {
         f: (np.zeros((n, 3)), np.zeros((n, 3, 3)), np.zeros((n, 6)), np.zeros((n, 6))) for f in frame_ids

@@ -1,0 +1,103 @@
+"""Robot-side feasibility of a RobotMotion (beyond the paper): can the G1 perform it?
+
+Per frame, from Pinocchio inverse dynamics of the motion's own q, v, a:
+
+* **ZMP** from the rate of centroidal momentum ``(m c_dd, L_dot)`` (``dhg``) on flat
+  ground: ``F = m (c_dd + g e_z)``,
+  ``p_x = c_x - (c_z F_x + L_dot_y) / F_z``, ``p_y = c_y + (L_dot_x - c_z F_y) / F_z``;
+  its signed distance to the support polygon of the sole corners of the feet in contact
+  (negative inside). With no foot in contact the frame needs ``F = 0`` (free fall) instead.
+* **Joint torques**: ``tau = rnea(q, v, a) - J_c^T w`` where the contact wrenches ``w`` of
+  the stance feet are the least-norm solution of the floating-base rows (unactuated DoF
+  get nothing from the motors); compared with the URDF effort limits.
+
+A frame is flagged when the ZMP leaves the support by more than ``zmp_margin``, when the
+required torque exceeds a limit, or when a flight frame's CoM does not fall freely.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from motion import support
+from motion.correct import sole_points
+from motion.format import RobotMotion
+from motion.robot import RobotModel, default_robot
+
+GRAVITY = 9.81
+
+
+@dataclass
+class FeasibilityReport:
+    zmp: np.ndarray  # (T, 2)
+    zmp_outside_m: np.ndarray  # (T,) signed distance to the support polygon, nan in flight
+    torque_ratio: np.ndarray  # (T, 23) |tau| / effort limit
+    flagged: np.ndarray  # (T,) bool
+
+    def summary(self) -> dict:
+        return {
+            "flagged_frames": int(self.flagged.sum()),
+            "flagged_fraction": float(self.flagged.mean()),
+            "zmp_outside_frames": int(np.nansum(self.zmp_outside_m > 0)),
+            "zmp_outside_max_m": float(np.nanmax(self.zmp_outside_m))
+            if np.isfinite(self.zmp_outside_m).any()
+            else None,
+            "torque_ratio_max": float(self.torque_ratio.max()),
+            "torque_over_limit_frames": int((self.torque_ratio > 1.0).any(axis=1).sum()),
+        }
+
+
+def check_feasibility(
+    motion: RobotMotion, robot: RobotModel | None = None, zmp_margin: float = 0.0
+) -> FeasibilityReport:
+    robot = robot or default_robot()
+    model, data = robot.model, robot.model.createData()
+    qs, vs, acc = robot.trajectory_derivatives(motion.root_pos, motion.root_quat, motion.dof_pos, motion.dt)
+    feet = [robot.frame_id(b) for b in robot.config.feet_bodies]
+    corners = sole_points(robot)
+    n = motion.num_frames
+    zmp = np.full((n, 2), np.nan)
+    outside = np.full(n, np.nan)
+    ratio = np.zeros((n, robot.num_dof))
+    flagged = np.zeros(n, dtype=bool)
+    mass = robot.mass
+    for t in range(n):
+        q, v, a = qs[t], vs[t], acc[t]
+        pin.computeCentroidalMomentumTimeVariation(model, data, q, v, a)
+        com = data.com[0]
+        dh = data.dhg
+        force = dh.linear + np.array([0.0, 0.0, mass * GRAVITY])
+        ldot = dh.angular
+        stance = [k for k in range(len(feet)) if motion.contact_mask[t, k] >= 0.5]
+        tau_full = pin.rnea(model, data, q, v, a)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        if stance and force[2] > 1e-6:
+            zmp[t] = [
+                com[0] - (com[2] * force[0] + ldot[1]) / force[2],
+                com[1] + (ldot[0] - com[2] * force[1]) / force[2],
+            ]
+            points = []
+            for k in stance:
+                pose = data.oMf[feet[k]]
+                points.append(
+                    (corners[robot.config.feet_bodies[k]] @ pose.rotation.T + pose.translation)[:, :2]
+                )
+            outside[t] = support.signed_distance(zmp[t], support.convex_hull(np.vstack(points)))
+            jac = np.vstack(
+                [
+                    pin.getFrameJacobian(model, data, feet[k], pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+                    for k in stance
+                ]
+            )
+            wrench = np.linalg.lstsq(jac[:, :6].T, tau_full[:6], rcond=None)[0]
+            tau = tau_full - jac.T @ wrench
+        else:
+            tau = tau_full  # flight: the base rows of tau_full must vanish (free fall)
+            flagged[t] |= bool(np.abs(force).max() > 0.2 * mass * GRAVITY)
+        ratio[t] = np.abs(tau[robot.idx_v]) / robot.config.effort_limit
+        flagged[t] |= bool(outside[t] > zmp_margin) or bool((ratio[t] > 1.0).any())
+    return FeasibilityReport(zmp, outside, ratio, flagged)
