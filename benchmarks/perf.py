@@ -85,14 +85,10 @@ def measure_retarget(frames: int = 300) -> dict:
     """Retargeting speed [frames/s] on the robot's own FK of a built-in motion (known answer)."""
     from motion.io import load_motion
     from motion.retarget import RetargetConfig, Retargeter
-    from motion.robot import default_robot
 
     motion = load_motion("front_kick").slice(0, frames)
     retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0))
-    positions = default_robot().body_positions(
-        motion.root_pos, motion.root_quat, motion.dof_pos, tuple(retargeter.frames)
-    )
-    joints = {f: positions[:, i] for i, f in enumerate(retargeter.frames)}
+    joints = retargeter.robot_points(motion)
     start = time.perf_counter()
     result = retargeter.retarget(joints, motion.fps)
     wall = time.perf_counter() - start

@@ -100,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     p_proc.add_argument(
         "--strict", action="store_true", help="exit 1 when the physics filter rejects the motion"
     )
+    p_plot = sub.add_parser("plot", help="joint curves, contacts, CoM / ZMP track as a PNG")
+    p_plot.add_argument("file")
+    p_plot.add_argument("--out", required=True, type=Path)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     args = parser.parse_args(argv)
@@ -113,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {out}: {motion.num_frames} frames @ {motion.fps:g} fps")
         elif args.command == "info":
             print(info(load_motion(args.file), args.file))
+        elif args.command == "plot":
+            from motion.plot import plot_motion
+
+            print(f"wrote {plot_motion(load_motion(args.file), args.out)}")
         elif args.command == "process":
             return _process(args)
         elif args.command == "builtins":

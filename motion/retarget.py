@@ -71,7 +71,12 @@ class Retargeter:
         table = retarget_table()
         weights = {**table["weights"], **self.config.weights}
         self.frames = list(weights)
-        self.frame_ids = [self.robot.frame_id(f) for f in self.frames]
+        # a target is a robot frame, or a point fixed in one ([points] of retarget.toml)
+        points = table.get("points", {})
+        self.frame_ids = [self.robot.frame_id(points[f]["frame"] if f in points else f) for f in self.frames]
+        self.offsets = np.array(
+            [points[f]["offset"] if f in points else [0.0, 0.0, 0.0] for f in self.frames]
+        )
         self.weights = np.array([weights[f] for f in self.frames])
         if self.config.skeleton:
             if self.config.skeleton not in skeletons():
@@ -111,6 +116,27 @@ class Retargeter:
         stacked = np.stack([human[f] for f in self.frames], axis=1) * scale
         return stacked, float(scale)
 
+    def robot_points(self, motion: RobotMotion) -> dict[str, np.ndarray]:
+        """The target points of a robot motion, by FK: the known answer of a retargeting test."""
+        out = {f: np.zeros((motion.num_frames, 3)) for f in self.frames}
+        for t in range(motion.num_frames):
+            q = self.robot.configuration(motion.root_pos[t], motion.root_quat[t], motion.dof_pos[t])
+            pin.framesForwardKinematics(self.model, self.data, q)
+            for f, p in zip(self.frames, self._positions(), strict=True):
+                out[f][t] = p
+        return out
+
+    def _positions(self) -> np.ndarray:
+        return np.array(
+            [self.data.oMf[f].act(off) for f, off in zip(self.frame_ids, self.offsets, strict=True)]
+        )
+
+    def _point_jacobian(self, frame_id: int, offset: np.ndarray) -> np.ndarray:
+        jac = pin.getFrameJacobian(self.model, self.data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        r = self.data.oMf[frame_id].rotation @ offset
+        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        return jac[:3] - skew @ jac[3:]
+
     def _solve_frame(self, q: np.ndarray, target: np.ndarray, q_prev: np.ndarray | None, iterations: int):
         model, data = self.model, self.data
         cfg = self.robot.config
@@ -123,11 +149,11 @@ class Retargeter:
             pin.updateFramePlacements(model, data)
             jac = np.vstack(
                 [
-                    pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:3]
-                    for fid in self.frame_ids
+                    self._point_jacobian(fid, off)
+                    for fid, off in zip(self.frame_ids, self.offsets, strict=True)
                 ]
             )
-            pos = np.array([data.oMf[fid].translation for fid in self.frame_ids])
+            pos = self._positions()
             err = ((target - pos) * w).ravel()
             jw = (np.repeat(w[:, 0], 3)[:, None]) * jac
             H = jw.T @ jw + self.config.damping * np.eye(model.nv)
@@ -149,7 +175,7 @@ class Retargeter:
             if np.linalg.norm(dq) < 1e-6:
                 break
         pin.framesForwardKinematics(model, data, q)
-        pos = np.array([data.oMf[fid].translation for fid in self.frame_ids])
+        pos = self._positions()
         residual = float(np.average(np.linalg.norm(target - pos, axis=1), weights=self.weights))
         return q, residual
 

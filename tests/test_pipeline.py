@@ -10,17 +10,12 @@ from motion.correct import correct_height, lowest_sole_height
 from motion.filter import FilterConfig, stability_filter
 from motion.io import load_motion
 from motion.retarget import RetargetConfig, Retargeter
-from motion.robot import default_robot
 
 
 def test_retargeting_the_robots_own_fk_recovers_its_joints():
     motion = load_motion("front_kick").slice(0, 150)
     retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0))
-    robot = default_robot()
-    positions = robot.body_positions(
-        motion.root_pos, motion.root_quat, motion.dof_pos, tuple(retargeter.frames)
-    )
-    result = retargeter.retarget({f: positions[:, i] for i, f in enumerate(retargeter.frames)}, motion.fps)
+    result = retargeter.retarget(retargeter.robot_points(motion), motion.fps)
     assert np.abs(result.motion.dof_pos - motion.dof_pos).mean() <= 0.05
     assert result.residual_mm.max() < 5.0
     np.testing.assert_allclose(result.motion.root_pos, motion.root_pos, atol=0.01)
