@@ -39,9 +39,16 @@ def _process(args) -> int:
     from motion.io.bvh import read_bvh
     from motion.pipeline import PipelineConfig, process
 
-    human = read_bvh(args.src)
+    skeleton = args.skeleton
+    if Path(args.src).suffix == ".npz":
+        from motion.io.smpl import read_smpl_motion
+
+        human = read_smpl_motion(args.src, model=args.smpl)
+        skeleton = "smpl"
+    else:
+        human = read_bvh(args.src)
     config = PipelineConfig(
-        skeleton=args.skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale
+        skeleton=skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale
     )
     motion, report = process(human, config)
     motion.save(args.out)
@@ -96,6 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     p_proc.add_argument("--fps", type=float, default=50.0)
     p_proc.add_argument(
         "--transition", type=float, default=0.5, help="seconds of blend from/to the default pose"
+    )
+    p_proc.add_argument(
+        "--smpl", help="SMPL model .npz or folder, for SMPL/AMASS .npz input (or $KUNGFUBOT_SMPL_MODEL)"
     )
     p_proc.add_argument(
         "--strict", action="store_true", help="exit 1 when the physics filter rejects the motion"
