@@ -280,6 +280,28 @@ def make_builtin(name: str, fps: float = FPS) -> RobotMotion:
     ).validate(name)
 
 
+def make_human_builtins() -> dict[str, RobotMotion]:
+    """The human motion library (``motion.human_library``) through the whole pipeline."""
+    from motion.human_library import human_clips
+    from motion.pipeline import PipelineConfig, process
+
+    out = {}
+    for human in human_clips().values():
+        motion, report = process(human, PipelineConfig(skeleton="cmu"))
+        motion.meta.update(
+            tier=human.meta["tier"],
+            filter=report["filter"]["reason"],
+            retarget_residual_mm=report["retarget"]["residual_mm_mean"],
+            feasibility_flagged_frames=report["feasibility"]["flagged_frames"],
+        )
+        motion.name = human.name
+        out[human.name] = motion
+    return out
+
+
 def write_builtins(out_dir=None) -> list:
+    """Regenerate every built-in: the robot keyframe clips and the human library."""
     out_dir = out_dir or assets_dir() / "motions"
-    return [make_builtin(name).save(out_dir / f"{name}.npz") for name in BUILTIN_CLIPS]
+    written = [make_builtin(name).save(out_dir / f"{name}.npz") for name in BUILTIN_CLIPS]
+    written += [m.save(out_dir / f"{name}.npz") for name, m in make_human_builtins().items()]
+    return written

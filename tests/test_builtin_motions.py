@@ -42,3 +42,26 @@ def test_committed_file_is_what_the_code_makes(name):
     for key in ("root_pos", "root_quat", "dof_pos", "contact_mask"):
         np.testing.assert_allclose(getattr(committed, key), getattr(fresh, key), atol=1e-9, err_msg=key)
     assert committed.meta == fresh.meta
+
+
+def test_human_library_files_are_what_the_pipeline_makes():
+    from motion.builtin import make_human_builtins
+
+    fresh = make_human_builtins()
+    assert len(fresh) >= 6
+    tiers = {m.meta["tier"] for m in fresh.values()}
+    assert {"easy", "medium", "hard"} <= tiers
+    for name, motion in fresh.items():
+        committed = RobotMotion.load(assets_dir() / "motions" / f"{name}.npz")
+        np.testing.assert_allclose(committed.dof_pos, motion.dof_pos, atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(committed.root_pos, motion.root_pos, atol=1e-6, err_msg=name)
+        assert "stable" in motion.meta["filter"]  # every authored clip passes the physics filter
+
+
+def test_qp_tracks_the_easy_human_clips():
+    from benchmarks.track import track
+    from motion.io import load_motion
+
+    for name in ("human_squat", "human_jab_cross"):
+        result = track(load_motion(name), "qp", seeds=1)
+        assert result["mean"]["elr"] == 1.0, name
