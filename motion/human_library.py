@@ -112,7 +112,7 @@ def _blend(keys, fps):
     return poses, stance
 
 
-def make_human(clip: HumanClip, fps: float = FPS, jump_height=None) -> HumanMotion:
+def make_human(clip: HumanClip, fps: float = FPS, jump_height: np.ndarray | None = None) -> HumanMotion:
     """Pose every frame, then place the pelvis so the stance foot's toe stays where it landed."""
     poses, stance = _blend(clip.keys, fps)
     names = list(SKELETON)
@@ -120,12 +120,13 @@ def make_human(clip: HumanClip, fps: float = FPS, jump_height=None) -> HumanMoti
     anchor_world = None
     anchor = None
     pelvis = np.array([0.0, 0.0, 0.0])
+    ground_z = 0.0  # pelvis height at the last stance frame, the base of a flight's lift
     for t, (pose, st) in enumerate(zip(poses, stance, strict=True)):
         rel = forward_kinematics(pose)
         feet = {"left": rel["LeftToe"], "right": rel["RightToe"]}
         if st == "none":
             pelvis = pelvis.copy()  # ballistic: keep the previous pelvis, lifted by the authored height
-            pelvis[2] = prev_z + (jump_height[t] if jump_height is not None else 0.0)
+            pelvis[2] = ground_z + (jump_height[t] if jump_height is not None else 0.0)
         else:
             side = "left" if st in ("both", "left") else "right"
             if st == "both":  # stand on the lower foot
@@ -135,7 +136,7 @@ def make_human(clip: HumanClip, fps: float = FPS, jump_height=None) -> HumanMoti
                 anchor_world[2] = 0.0
                 anchor = side
             pelvis = anchor_world - feet[side]
-            prev_z = pelvis[2]
+            ground_z = pelvis[2]
         frames[t] = pelvis + np.array([rel[n] for n in names])
     parents = tuple(-1 if SKELETON[n][0] is None else names.index(SKELETON[n][0]) for n in names)
     return HumanMotion(
