@@ -36,6 +36,8 @@ class PipelineConfig:
     ema_alpha: float = 0.5
     transition_seconds: float = 0.5
     scale: float | None = None
+    lock_feet: bool = False  # hold stance feet still in the IK; off: on the human library it cut foot slide
+    # little (0.6 -> 0.4 mm/frame) and made the QP fall on two more clips (measured 2026-12-12)
 
 
 def role_positions(human: HumanMotion, skeleton: str) -> dict[str, np.ndarray]:
@@ -73,8 +75,14 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
     floor = min(joints[names[r]][:, 2].min() for r in ("left_toe", "right_toe", "left_ankle", "right_ankle"))
     for value in joints.values():
         value[:, 2] -= floor
+    # human foot contact (Eq. 2 on the ankles, at the paper's frame rate) locks the feet in the IK
+    human_feet = np.stack([joints[names["left_ankle"]], joints[names["right_ankle"]]], axis=1)
+    eps_here = config.eps_vel * (config.contact_fps / config.fps) ** 2
+    human_stance = pbhc_contact_mask(human_feet, eps_here, config.eps_height + human_feet[..., 2].min())
     retargeter = Retargeter(RetargetConfig(skeleton=config.skeleton, scale=config.scale))
-    result = retargeter.retarget(joints, config.fps, name=human.name)
+    result = retargeter.retarget(
+        joints, config.fps, name=human.name, stance=human_stance if config.lock_feet else None
+    )
     report["retarget"] = {
         "scale": result.scale,
         "residual_mm_mean": float(result.residual_mm.mean()),

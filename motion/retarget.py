@@ -47,6 +47,7 @@ class RetargetConfig:
     damping: float = 1e-4
     smoothness: float = 1e-2
     first_frame_iterations: int = 60
+    locked_foot_weight: float = 20.0  # weight multiplier of a standing foot's targets
     weights: dict[str, float] = field(default_factory=dict)  # overrides of assets/retarget.toml
 
 
@@ -137,13 +138,20 @@ class Retargeter:
         skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
         return jac[:3] - skew @ jac[3:]
 
-    def _solve_frame(self, q: np.ndarray, target: np.ndarray, q_prev: np.ndarray | None, iterations: int):
+    def _solve_frame(
+        self,
+        q: np.ndarray,
+        target: np.ndarray,
+        q_prev: np.ndarray | None,
+        iterations: int,
+        weights: np.ndarray,
+    ):
         model, data = self.model, self.data
         cfg = self.robot.config
         idx_v, idx_q = self.robot.idx_v, self.robot.idx_q
         lb = np.full(model.nv, -1e20)
         ub = np.full(model.nv, 1e20)
-        w = np.sqrt(self.weights)[:, None]
+        w = np.sqrt(weights)[:, None]
         for _ in range(iterations):
             pin.computeJointJacobians(model, data, q)
             pin.updateFramePlacements(model, data)
@@ -179,9 +187,41 @@ class Retargeter:
         residual = float(np.average(np.linalg.norm(target - pos, axis=1), weights=self.weights))
         return q, residual
 
-    def retarget(self, joints: dict[str, np.ndarray], fps: float, name: str = "retargeted") -> RetargetResult:
-        """Joint positions by name (each (T, 3), Z-up metres) -> RobotMotion of the G1."""
+    FOOT_TARGETS = (("left_ankle_roll_link", "left_toe"), ("right_ankle_roll_link", "right_toe"))
+
+    def lock_stance_feet(self, targets: np.ndarray, stance: np.ndarray) -> np.ndarray:
+        """Hold each foot's targets (ankle and toe) where the foot touched down, for as long
+        as ``stance`` (T, 2) says it stands: retargeted feet do not slide."""
+        out = targets.copy()
+        for foot, names in enumerate(self.FOOT_TARGETS):
+            cols = [self.frames.index(n) for n in names if n in self.frames]
+            start = None
+            for t in range(len(out)):
+                if stance[t, foot] >= 0.5:
+                    start = t if start is None else start
+                    out[t, cols] = out[start, cols]
+                else:
+                    start = None
+        return out
+
+    def retarget(
+        self,
+        joints: dict[str, np.ndarray],
+        fps: float,
+        name: str = "retargeted",
+        stance: np.ndarray | None = None,
+    ) -> RetargetResult:
+        """Joint positions by name (each (T, 3), Z-up metres) -> RobotMotion of the G1.
+
+        ``stance`` (T, 2), when given, locks the feet in place while they stand."""
         targets, scale = self.targets(joints)
+        frame_weights = np.tile(self.weights, (len(targets), 1))
+        if stance is not None:
+            targets = self.lock_stance_feet(targets, stance)
+            for foot, names in enumerate(self.FOOT_TARGETS):
+                cols = [self.frames.index(n) for n in names if n in self.frames]
+                standing = stance[:, foot] >= 0.5
+                frame_weights[np.ix_(standing, cols)] *= self.config.locked_foot_weight
         n = len(targets)
         cfg = self.robot.config
         q = self.robot.configuration(targets[0, 0], np.array([1.0, 0, 0, 0]), cfg.default_dof_pos)
@@ -191,7 +231,7 @@ class Retargeter:
         q_prev = None
         for t in range(n):
             iterations = self.config.first_frame_iterations if t == 0 else self.config.iterations
-            q, residual[t] = self._solve_frame(q, targets[t], q_prev, iterations)
+            q, residual[t] = self._solve_frame(q, targets[t], q_prev, iterations, frame_weights[t])
             q_prev = q.copy()
             root_pos[t] = q[:3]
             root_quat[t] = np.r_[q[6], q[3:6]]

@@ -136,3 +136,17 @@ def test_feasibility_passes_builtins_and_flags_an_impossible_sway():
     report = check_feasibility(sway)
     assert report.flagged.mean() > 0.5
     assert np.nanmax(report.zmp_outside_m) > 0.5
+
+
+def test_stance_feet_targets_are_locked_where_they_touched_down():
+    retargeter = Retargeter(RetargetConfig(skeleton=None))
+    frames = 10
+    targets = np.cumsum(np.full((frames, len(retargeter.frames), 3), 0.01), axis=0)
+    stance = np.zeros((frames, 2))
+    stance[2:6, 0] = 1.0
+    locked = retargeter.lock_stance_feet(targets, stance)
+    left = [retargeter.frames.index(n) for n in retargeter.FOOT_TARGETS[0]]
+    np.testing.assert_allclose(locked[2:6, left], np.repeat(targets[2:3, left], 4, axis=0))
+    np.testing.assert_allclose(locked[6:, left], targets[6:, left])  # free again after lift-off
+    others = [i for i in range(len(retargeter.frames)) if i not in left]
+    np.testing.assert_allclose(locked[:, others], targets[:, others])
