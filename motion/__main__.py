@@ -45,6 +45,11 @@ def _process(args) -> int:
 
         human = read_smpl_motion(args.src, model=args.smpl)
         skeleton = "smpl"
+    elif Path(args.src).suffix == ".pt":
+        from motion.io.smpl import read_gvhmr
+
+        human = read_gvhmr(args.src, model=args.smpl)
+        skeleton = "smpl"
     else:
         human = read_bvh(args.src)
     config = PipelineConfig(

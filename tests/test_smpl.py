@@ -103,3 +103,27 @@ def test_process_cli_on_an_amass_style_file(tmp_path):
         ]
     )
     assert rc == 0 and out.is_file()
+
+
+def test_gvhmr_result_is_read_with_y_up_converted(tmp_path):
+    import torch
+
+    from motion.io.smpl import read_gvhmr
+
+    template = synthetic_model(tmp_path / "SMPL_NEUTRAL.npz")
+    frames = 4
+    transl = torch.tensor([[0.0, 1.0, 0.0]] * frames)  # 1 m up in GVHMR's Y-up world
+    params = {
+        "global_orient": torch.zeros(frames, 3),
+        "body_pose": torch.zeros(frames, 63),
+        "transl": transl,
+        "betas": torch.zeros(frames, 10),
+    }
+    torch.save({"smpl_params_global": params}, tmp_path / "hmr4d_results.pt")
+    motion = read_gvhmr(tmp_path / "hmr4d_results.pt", model=tmp_path)
+    expected = (template[:24] + [0.0, 1.0, 0.0])[:, [2, 0, 1]]  # Y-up -> Z-up
+    np.testing.assert_allclose(motion.positions[0], expected, atol=1e-5)
+    assert motion.positions[0, :, 2].mean() > 0.5  # the 1 m lift is now along z
+    torch.save({"other": 1}, tmp_path / "bad.pt")
+    with pytest.raises(MotionValidationError, match="smpl_params_global"):
+        read_gvhmr(tmp_path / "bad.pt", model=tmp_path)

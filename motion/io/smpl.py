@@ -109,6 +109,15 @@ def read_smpl_motion(
     if fps is None or fps <= 0:
         raise MotionValidationError(f"{path}: field 'mocap_framerate' is missing or not > 0")
     gender = gender or (str(arrays["gender"]) if "gender" in arrays else "neutral")
+    betas = arrays["betas"].astype(np.float32).ravel() if "betas" in arrays else None
+    return _smpl_forward(
+        path, poses, trans, betas, fps, model, gender, trust_pickle, meta={"source_format": "smpl"}
+    )
+
+
+def _smpl_forward(
+    path, poses, trans, betas_given, fps, model, gender, trust_pickle, meta, y_up=False
+) -> HumanMotion:
     model_path = find_model(model, gender)
     struct = load_model_struct(model_path, trust_pickle)
 
@@ -120,8 +129,8 @@ def read_smpl_motion(
         model_path=str(model_path), data_struct=struct, num_betas=num_betas, batch_size=len(poses)
     )
     betas = np.zeros((len(poses), num_betas), np.float32)
-    if "betas" in arrays:
-        given = arrays["betas"].astype(np.float32).ravel()[:num_betas]
+    if betas_given is not None:
+        given = betas_given[:num_betas]
         betas[:, : len(given)] = given
     body_pose = np.zeros((len(poses), 69), np.float32)
     body_pose[:, :63] = poses[:, 3:66]  # 21 body joints; SMPL's two hand joints stay at rest
@@ -133,13 +142,57 @@ def read_smpl_motion(
             transl=torch.from_numpy(trans),
         )
     joints = out.joints[:, : len(SMPL_JOINTS)].numpy().astype(float)
+    if y_up:  # (x, y, z) Y-up -> (z, x, y) Z-up, as for BVH
+        joints = joints[..., [2, 0, 1]]
     motion = HumanMotion(
         fps=fps,
         joint_names=SMPL_JOINTS,
         parents=SMPL_PARENTS,
         positions=joints,
-        name=path.stem,
-        meta={"source_format": "smpl", "model": str(model_path), "gender": gender},
+        name=Path(path).stem,
+        meta={**meta, "model": str(model_path), "gender": gender},
     )
     motion.validate(str(path))
     return motion
+
+
+def read_gvhmr(
+    path: str | Path, model: str | Path | None = None, fps: float = 30.0, gender: str = "neutral"
+) -> HumanMotion:
+    """GVHMR's ``hmr4d_results.pt``: ``smpl_params_global`` with ``global_orient`` (T, 3),
+    ``body_pose`` (T, 63), ``transl`` (T, 3), ``betas`` (T, 10), in its gravity-aligned
+    Y-up world. Loaded with ``torch.load(weights_only=True)`` (tensors and containers only).
+    The video's frame rate is not stored: pass ``fps`` (30 by default)."""
+    import torch
+
+    path = Path(path)
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise MotionValidationError(f"{path}: not a readable GVHMR result ({exc})") from exc
+    params = data.get("smpl_params_global") if isinstance(data, dict) else None
+    if not isinstance(params, dict):
+        raise MotionValidationError(f"{path}: field 'smpl_params_global' is missing (GVHMR writes it)")
+    for key in ("global_orient", "body_pose", "transl"):
+        if key not in params:
+            raise MotionValidationError(f"{path}: field 'smpl_params_global.{key}' is missing")
+    orient = params["global_orient"].reshape(-1, 3).numpy().astype(np.float32)
+    body = params["body_pose"].reshape(len(orient), -1).numpy().astype(np.float32)
+    trans = params["transl"].reshape(-1, 3).numpy().astype(np.float32)
+    if body.shape[1] < 63 or len(trans) != len(orient) or len(orient) == 0:
+        raise MotionValidationError(
+            f"{path}: smpl_params_global shapes {orient.shape}, {body.shape}, {trans.shape}"
+        )
+    poses = np.zeros((len(orient), 72), np.float32)
+    poses[:, :3], poses[:, 3:66] = orient, body[:, :63]
+    bad = ~np.isfinite(poses).all(axis=1) | ~np.isfinite(trans).all(axis=1)
+    if bad.any():
+        raise MotionValidationError(f"{path}: frame {int(np.argmax(bad))}: non-finite pose or translation")
+    betas = (
+        params["betas"].reshape(len(orient), -1)[0].numpy().astype(np.float32) if "betas" in params else None
+    )
+    return _smpl_forward(
+        path, poses, trans, betas, fps, model, gender, False, {"source_format": "gvhmr"}, y_up=True
+    )
