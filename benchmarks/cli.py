@@ -13,6 +13,8 @@ commands:
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
   track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND]), print metrics
+  train MOTION [--residual] [--envs N] (--minutes M | --steps S) [--out DIR] [--resume DIR]
+                                    PBHC PPO (or a residual over the QP); checkpoints + progress.csv
   bench [--quick] [--motions ...] [--controllers ...] [--workers N]
                                     controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
   render MOTION --controller SPEC --out FILE.mp4 [--gif]
@@ -40,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
         from benchmarks.track import main as track_main
 
         return track_main(rest)
+    if command == "train":
+        from rl.train import main as train_main
+
+        return train_main(rest)
     if command == "bench":
         from benchmarks.bench import main as bench_main
 

@@ -33,7 +33,29 @@ def _qp(arg: str) -> Controller:
     return QPController(QPConfig(backend=arg or "proxqp"))
 
 
-REGISTRY: dict[str, Callable[[str], Controller]] = {"pd": _pd, "onnx": _onnx, "qp": _qp}
+def _rl(arg: str) -> Controller:
+    from rl.policy import PolicyController
+
+    if not arg:
+        raise ControllerSpecError("rl needs a checkpoint: --controller rl:RUN_DIR/model.pt")
+    return PolicyController(arg, residual=False)
+
+
+def _residual(arg: str) -> Controller:
+    from rl.policy import PolicyController
+
+    if not arg:
+        raise ControllerSpecError("residual needs a checkpoint: --controller residual:RUN_DIR/model.pt")
+    return PolicyController(arg, residual=True)
+
+
+REGISTRY: dict[str, Callable[[str], Controller]] = {
+    "pd": _pd,
+    "onnx": _onnx,
+    "qp": _qp,
+    "rl": _rl,
+    "residual": _residual,
+}
 
 
 def make_controller(spec: str) -> Controller:

@@ -57,7 +57,7 @@ def test_track_builtin_writes_the_json_contract(tmp_path):
 def test_unknown_controller_is_a_clear_error():
     from benchmarks.controllers import ControllerSpecError, make_controller
 
-    with pytest.raises(ControllerSpecError, match="known: onnx, pd, qp"):
+    with pytest.raises(ControllerSpecError, match="known: onnx, pd, qp, residual, rl"):
         make_controller("magic")
     with pytest.raises(FileNotFoundError, match="missing.onnx"):
         make_controller("onnx:missing.onnx")

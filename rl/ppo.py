@@ -1,0 +1,167 @@
+"""Asymmetric actor-critic PPO with one value head per reward term (PBHC / rsl_rl shape).
+
+Actor: MLP [512, 256, 128] ELU on the actor observation, Gaussian with a learned log-std
+(initial std 0.8). Critic: MLP [768, 512, 128] ELU on the critic observation with K
+outputs, one value per reward term. GAE runs per head,
+``delta_k = r_k + gamma V_k(s') (1 - d) - V_k(s)``, ``A_k = delta_k + gamma lambda (1 - d) A_k'``,
+and the policy uses the sum of the heads' advantages, normalised. Time-outs bootstrap
+(``d`` is 0 there and ``V(s')`` is the value of the time-out state). The value loss is the
+clipped MSE summed over heads. Adam with a KL-adaptive learning rate (desired KL 0.01).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@dataclass
+class PPOConfig:
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    epochs: int = 5
+    minibatches: int = 4
+    entropy_coef: float = 0.01
+    value_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    lr: float = 1e-3
+    desired_kl: float = 0.01
+    init_std: float = 0.8
+    actor_hidden: tuple[int, ...] = (512, 256, 128)
+    critic_hidden: tuple[int, ...] = (768, 512, 128)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-2], sizes[1:-1], strict=True):
+        layers += [nn.Linear(a, b), nn.ELU()]
+    layers.append(nn.Linear(sizes[-2], sizes[-1]))
+    return nn.Sequential(*layers)
+
+
+class RunningNorm(nn.Module):
+    """Observation normalisation by a running mean and variance (kept in the state dict)."""
+
+    def __init__(self, dim: int, eps: float = 1e-5):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.tensor(1e-4))
+        self.eps = eps
+
+    def update(self, x: torch.Tensor) -> None:
+        batch_mean, batch_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta = batch_mean - self.mean
+        total = self.count + n
+        self.mean += delta * n / total
+        self.var = (self.var * self.count + batch_var * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp((x - self.mean) / torch.sqrt(self.var + self.eps), -10.0, 10.0)
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, obs_dim: int, critic_dim: int, action_dim: int, num_heads: int, config: PPOConfig):
+        super().__init__()
+        self.obs_norm, self.critic_norm = RunningNorm(obs_dim), RunningNorm(critic_dim)
+        self.actor = mlp([obs_dim, *config.actor_hidden, action_dim])
+        self.critic = mlp([critic_dim, *config.critic_hidden, num_heads])
+        self.log_std = nn.Parameter(torch.full((action_dim,), float(np.log(config.init_std))))
+
+    def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.actor(self.obs_norm(obs)), self.log_std.exp())
+
+    def value(self, critic_obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.critic_norm(critic_obs))
+
+    def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(self.obs_norm(obs))
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    last_values: np.ndarray,
+    dones: np.ndarray,
+    gamma: float,
+    lam: float,
+):
+    """Per-head GAE. rewards, values (T, N, K); last_values (N, K); dones (T, N) for the
+    step's transition (1 where the episode truly ended, not on time-outs).
+    Returns advantages and returns, both (T, N, K)."""
+    steps = rewards.shape[0]
+    adv = np.zeros_like(rewards)
+    running = np.zeros_like(last_values)
+    for t in reversed(range(steps)):
+        next_values = last_values if t == steps - 1 else values[t + 1]
+        not_done = (1.0 - dones[t])[:, None]
+        delta = rewards[t] + gamma * next_values * not_done - values[t]
+        running = delta + gamma * lam * not_done * running
+        adv[t] = running
+    return adv, adv + values
+
+
+class PPO:
+    def __init__(self, model: ActorCritic, config: PPOConfig):
+        self.model, self.config = model, config
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        self.lr = config.lr
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c, model = self.config, self.model
+        n = batch["obs"].shape[0]
+        adv = batch["advantages"].sum(dim=-1)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0}
+        updates = 0
+        for _ in range(c.epochs):
+            order = torch.randperm(n)
+            for idx in order.chunk(c.minibatches):
+                dist = model.distribution(batch["obs"][idx])
+                logp = dist.log_prob(batch["actions"][idx]).sum(-1)
+                ratio = torch.exp(logp - batch["logp"][idx])
+                a = adv[idx]
+                policy_loss = -torch.min(ratio * a, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * a).mean()
+                values = model.value(batch["critic_obs"][idx])
+                old = batch["values"][idx]
+                clipped = old + torch.clamp(values - old, -c.clip, c.clip)
+                ret = batch["returns"][idx]
+                value_loss = torch.max((values - ret) ** 2, (clipped - ret) ** 2).sum(-1).mean()
+                entropy = dist.entropy().sum(-1).mean()
+                loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                with torch.no_grad():  # KL of the new Gaussian from the old one, per sample
+                    old_mu, old_sigma = batch["mu"][idx], batch["sigma"][idx]
+                    mu, sigma = dist.mean, dist.stddev
+                    kl = (
+                        (
+                            torch.log(sigma / old_sigma)
+                            + (old_sigma**2 + (old_mu - mu) ** 2) / (2 * sigma**2)
+                            - 0.5
+                        )
+                        .sum(-1)
+                        .mean()
+                    )
+                if kl > 2.0 * c.desired_kl:
+                    self.lr = max(1e-5, self.lr / 1.5)
+                elif 0.0 < kl < c.desired_kl / 2.0:
+                    self.lr = min(1e-2, self.lr * 1.5)
+                for group in self.optimizer.param_groups:
+                    group["lr"] = self.lr
+                self.optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), c.max_grad_norm)
+                self.optimizer.step()
+                for key, value in (
+                    ("policy_loss", policy_loss),
+                    ("value_loss", value_loss),
+                    ("entropy", entropy),
+                    ("kl", kl),
+                ):
+                    stats[key] += float(value.detach())
+                updates += 1
+        return {k: v / updates for k, v in stats.items()} | {"lr": self.lr}

@@ -1,0 +1,147 @@
+"""PBHC reward terms, the adaptive tracking factor sigma, and the curricula.
+
+Tracking terms are ``r = exp(-x / sigma)`` of an error ``x`` (``x`` in the unit noted);
+penalties are raw magnitudes multiplied by a negative weight and by the penalty
+curriculum factor ``alpha``. Weights and initial sigmas follow PBHC's released config.
+
+Adaptive sigma (paper §3.2): for each tracking term an EMA ``x_hat <- (1 - a) x_hat + a x``
+of the batch-mean error (a = 0.001), and ``sigma <- min(sigma, x_hat)``: sigma only
+decreases, towards the mean optimal tracking error. ``fixed=True`` keeps the initial
+sigmas (the paper's Table 12 ablation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# name: (weight, initial sigma); error units in the term functions below
+TRACKING_TERMS: dict[str, tuple[float, float]] = {
+    "body_pos_upper": (1.0, 0.015),  # mean squared distance [m^2], upper-body metric bodies
+    "body_pos_lower": (1.0, 0.015),  # same, lower body
+    "feet_pos": (1.5, 0.01),  # mean squared distance of the feet [m^2]
+    "body_rot": (0.5, 0.1),  # mean rotation angle [rad]
+    "body_lin_vel": (0.5, 1.0),  # mean squared velocity error [m^2/s^2]
+    "body_ang_vel": (0.5, 15.0),  # mean squared angular velocity error [rad^2/s^2]
+    "joint_pos": (1.0, 0.3),  # squared joint error summed over joints [rad^2]
+    "joint_vel": (1.0, 30.0),  # squared joint velocity error summed [rad^2/s^2]
+    "max_joint_pos": (1.0, 1.0),  # largest absolute joint error [rad]
+}
+PENALTY_TERMS: dict[str, float] = {
+    "contact_mask": 0.5,  # a reward: fraction of feet whose contact matches the reference
+    "torques": -1e-6,  # sum tau^2
+    "action_rate": -0.5,  # sum (a_t - a_{t-1})^2
+    "dof_pos_limits": -10.0,  # sum of excursions past 98 % of the joint range [rad]
+    "dof_vel_limits": -5.0,  # sum of excursions past 98 % of the velocity limit [rad/s]
+    "torque_limits": -5.0,  # sum of excursions past 98 % of the effort limit [N m]
+    "slippage": -1.0,  # squared horizontal speed of feet in contact [m^2/s^2]
+    "feet_contact_forces": -0.01,  # normal force above 400 N [N]
+    "termination": -200.0,  # 1 on a terminal step that is not the end of the clip
+}
+TERM_NAMES = tuple(TRACKING_TERMS) + tuple(PENALTY_TERMS)
+REWARD_TERMS = {"contact_mask"}  # penalty-table entries that are rewards (no curriculum)
+
+
+@dataclass
+class AdaptiveSigma:
+    """Per-term sigma that follows ``min(sigma, EMA(error))``; owns its state."""
+
+    initial: dict[str, float] = field(default_factory=lambda: {k: s for k, (_, s) in TRACKING_TERMS.items()})
+    ema: float = 0.001
+    fixed: bool = False
+
+    def __post_init__(self):
+        self.sigma = dict(self.initial)
+        self.x_hat = dict(self.initial)
+
+    def update(self, batch_errors: dict[str, float]) -> None:
+        for name, error in batch_errors.items():
+            self.x_hat[name] = (1.0 - self.ema) * self.x_hat[name] + self.ema * float(error)
+            if not self.fixed:
+                self.sigma[name] = min(self.sigma[name], self.x_hat[name])
+
+    def state_dict(self) -> dict:
+        return {"sigma": dict(self.sigma), "x_hat": dict(self.x_hat), "fixed": self.fixed, "ema": self.ema}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sigma, self.x_hat = dict(state["sigma"]), dict(state["x_hat"])
+        self.fixed, self.ema = bool(state["fixed"]), float(state["ema"])
+
+
+@dataclass
+class Curricula:
+    """Penalty scale ``alpha <- clip(alpha (1 + 1e-4), 0, 1)`` from 0.1 and termination
+    threshold ``theta <- clip(theta (1 - 2.5e-5), 0.3, 2.0)`` from 1.5, once per update."""
+
+    alpha: float = 0.1
+    theta: float = 1.5
+    alpha_rate: float = 1e-4
+    theta_rate: float = 2.5e-5
+
+    def step(self) -> None:
+        self.alpha = float(np.clip(self.alpha * (1.0 + self.alpha_rate), 0.0, 1.0))
+        self.theta = float(np.clip(self.theta * (1.0 - self.theta_rate), 0.3, 2.0))
+
+    def state_dict(self) -> dict:
+        return {"alpha": self.alpha, "theta": self.theta}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.alpha, self.theta = float(state["alpha"]), float(state["theta"])
+
+
+def tracking_errors(
+    s: dict[str, np.ndarray], upper: np.ndarray, lower: np.ndarray, feet: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Per-env errors (N,) of every tracking term from the step's arrays ``s``:
+    body_pos/ref_body_pos (N, B, 3), body_rot_angle (N, B), body_vel/ref_body_vel (N, B, 3),
+    body_ang_vel/ref_body_ang_vel (N, B, 3), dof_pos/ref_dof_pos, dof_vel/ref_dof_vel (N, J)."""
+    dist2 = np.sum((s["body_pos"] - s["ref_body_pos"]) ** 2, axis=-1)
+    return {
+        "body_pos_upper": dist2[:, upper].mean(axis=1),
+        "body_pos_lower": dist2[:, lower].mean(axis=1),
+        "feet_pos": dist2[:, feet].mean(axis=1),
+        "body_rot": s["body_rot_angle"].mean(axis=1),
+        "body_lin_vel": np.sum((s["body_vel"] - s["ref_body_vel"]) ** 2, axis=-1).mean(axis=1),
+        "body_ang_vel": np.sum((s["body_ang_vel"] - s["ref_body_ang_vel"]) ** 2, axis=-1).mean(axis=1),
+        "joint_pos": np.sum((s["dof_pos"] - s["ref_dof_pos"]) ** 2, axis=-1),
+        "joint_vel": np.sum((s["dof_vel"] - s["ref_dof_vel"]) ** 2, axis=-1),
+        "max_joint_pos": np.abs(s["dof_pos"] - s["ref_dof_pos"]).max(axis=-1),
+    }
+
+
+def penalties(s: dict[str, np.ndarray], limits: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-env raw penalty magnitudes (N,) (and the contact-mask reward)."""
+    lower, upper = limits["dof_lower"], limits["dof_upper"]
+    mid, half = 0.5 * (lower + upper), 0.5 * (upper - lower) * 0.98
+    contact = s["foot_contact"].astype(float)
+    feet_speed2 = np.sum(s["foot_vel_xy"] ** 2, axis=-1)
+    return {
+        "contact_mask": 1.0 - np.abs(contact - s["ref_contact"]).mean(axis=1),
+        "torques": np.sum(s["torque"] ** 2, axis=-1),
+        "action_rate": np.sum((s["action"] - s["last_action"]) ** 2, axis=-1),
+        "dof_pos_limits": np.clip(np.abs(s["dof_pos"] - mid) - half, 0.0, None).sum(axis=-1),
+        "dof_vel_limits": np.clip(np.abs(s["dof_vel"]) - 0.98 * limits["velocity"], 0.0, None).sum(axis=-1),
+        "torque_limits": np.clip(np.abs(s["torque"]) - 0.98 * limits["effort"], 0.0, None).sum(axis=-1),
+        "slippage": (feet_speed2 * contact).sum(axis=-1),
+        "feet_contact_forces": np.clip(s["foot_force"] - 400.0, 0.0, None).sum(axis=-1),
+        "termination": s["terminated"].astype(float),
+    }
+
+
+def reward_vector(
+    errors: dict[str, np.ndarray],
+    raw_penalties: dict[str, np.ndarray],
+    sigma: AdaptiveSigma,
+    alpha: float,
+    dt: float,
+) -> np.ndarray:
+    """(N, K) weighted reward per term, in ``TERM_NAMES`` order, scaled by the step ``dt``
+    (as legged_gym does) so returns do not depend on the control rate."""
+    columns = []
+    for name, (weight, _) in TRACKING_TERMS.items():
+        columns.append(weight * np.exp(-errors[name] / sigma.sigma[name]))
+    for name, weight in PENALTY_TERMS.items():
+        scale = 1.0 if name in REWARD_TERMS or name == "termination" else alpha
+        columns.append(weight * scale * raw_penalties[name])
+    return np.stack(columns, axis=1) * dt

@@ -1,0 +1,97 @@
+"""RL pieces: adaptive sigma, per-head GAE, observation layout, resume, a short end-to-end run."""
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from rl import rewards as R
+from rl.env import CRITIC_EXTRA, PROPRIO, EnvConfig, TrackingEnv, actor_layout
+from rl.ppo import gae
+
+
+def test_adaptive_sigma_is_non_increasing_and_follows_the_ema():
+    sigma = R.AdaptiveSigma(initial={"a": 1.0, "b": 1.0}, ema=0.1)
+    history = []
+    errors = [0.5, 2.0, 0.2, 3.0, 0.1]
+    x_hat = 1.0
+    for e in errors:
+        sigma.update({"a": e, "b": 5.0})
+        x_hat = 0.9 * x_hat + 0.1 * e
+        assert sigma.x_hat["a"] == pytest.approx(x_hat)
+        assert sigma.sigma["a"] == pytest.approx(min(history[-1] if history else 1.0, x_hat))
+        history.append(sigma.sigma["a"])
+    assert all(b <= a for a, b in zip(history, history[1:], strict=False))
+    assert sigma.sigma["b"] == 1.0  # errors above sigma never raise it
+    fixed = R.AdaptiveSigma(initial={"a": 1.0}, ema=0.5, fixed=True)
+    fixed.update({"a": 0.0})
+    assert fixed.sigma["a"] == 1.0 and fixed.x_hat["a"] == 0.5
+
+
+def test_gae_per_head_matches_a_hand_computed_case():
+    gamma, lam = 0.9, 0.5
+    rewards = np.array([[[1.0, 0.0]], [[0.0, 2.0]]])  # (T=2, N=1, K=2)
+    values = np.array([[[0.5, 1.0]], [[0.2, 0.4]]])
+    last = np.array([[1.0, 3.0]])
+    dones = np.array([[0.0], [1.0]])  # the second transition ends the episode
+    adv, ret = gae(rewards, values, last, dones, gamma, lam)
+    d1 = rewards[1, 0] - values[1, 0]  # no bootstrap after the end
+    d0 = rewards[0, 0] + gamma * values[1, 0] - values[0, 0]
+    np.testing.assert_allclose(adv[1, 0], d1)
+    np.testing.assert_allclose(adv[0, 0], d0 + gamma * lam * d1)
+    np.testing.assert_allclose(ret, adv + values)
+    assert adv.shape[-1] == 2  # one advantage per reward term
+
+
+@pytest.fixture(scope="module")
+def env():
+    from motion.io import load_motion
+
+    return TrackingEnv(load_motion("slow_squat"), EnvConfig(num_envs=2, seed=1))
+
+
+def test_observation_layout_matches_its_documentation(env):
+    obs, critic = env.reset()
+    layout = actor_layout(env.config.history)
+    assert obs.shape == (2, sum(size for _, size in layout)) == (2, env.obs_dim)
+    assert critic.shape == (2, env.obs_dim + CRITIC_EXTRA)
+    state = env.states[0]
+    np.testing.assert_allclose(obs[0, :23], state.dof_pos - env.cfg.default_dof_pos, atol=1e-6)
+    np.testing.assert_allclose(obs[0, 46:49], 0.25 * state.root_ang_vel_local, atol=1e-6)
+    np.testing.assert_allclose(obs[0, 49:52], state.projected_gravity, atol=1e-6)
+    np.testing.assert_allclose(obs[0, PROPRIO : 2 * PROPRIO], obs[0, :PROPRIO])  # reset history = copies
+    assert obs[0, -1] == pytest.approx(env.frame[0] / (env.T - 1))
+    action = np.full((2, 23), 0.1)
+    obs2, _, rewards, dones, info = env.step(action)
+    assert rewards.shape == (2, len(R.TERM_NAMES))
+    np.testing.assert_allclose(obs2[0, 52:75], 0.1, atol=1e-6)  # last action
+    np.testing.assert_allclose(obs2[0, PROPRIO : 2 * PROPRIO], obs[0, :PROPRIO], atol=1e-6)  # shifted history
+
+
+def test_train_resume_and_track(tmp_path):
+    from benchmarks.track import track
+    from motion.io import load_motion
+    from rl.train import Runner, TrainConfig
+
+    out = tmp_path / "run"
+    config = TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=32, save_every=1)
+    runner = Runner(config, out)
+    runner.train(progress=False)
+    assert runner.total_steps == 32 and runner.iteration == 2
+    rows = list(csv.DictReader((out / "progress.csv").open()))
+    assert len(rows) == 2 and "sigma/body_pos_upper" in rows[0]
+    saved = torch.load(out / "model.pt", weights_only=True)
+    # resume: counters, optimiser state and sigma continue
+    again = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=64), out)
+    again.load(out / "model.pt")
+    assert again.total_steps == 32 and again.iteration == 2
+    state = again.ppo.optimizer.state_dict()["state"]
+    first = next(iter(state))
+    torch.testing.assert_close(state[first]["exp_avg"], saved["optimizer"]["state"][first]["exp_avg"])
+    assert again.env.sigma.sigma == runner.env.sigma.sigma
+    again.train(progress=False)
+    assert again.total_steps == 64 and again.iteration == 4
+    assert len(list(csv.DictReader((out / "progress.csv").open()))) == 4
+    result = track(load_motion("slow_squat").slice(0, 40), f"rl:{out / 'model.pt'}", seeds=1)
+    assert result["rollouts"][0]["frames"] > 1
