@@ -131,9 +131,10 @@ class TrackingEnv:
         self.physical = np.array([list(wc.physical_parameters().values()) for wc in self.world_configs])
         self.qp = None
         if c.residual:
-            from wbc.controller import QPController
+            from wbc.controller import QPConfig, QPController
 
-            self.qp = [QPController() for _ in range(n)]
+            # daqp: the fastest backend here, and a failing solve returns at once (measured)
+            self.qp = [QPController(QPConfig(backend="daqp")) for _ in range(n)]
 
     # ------------------------------------------------------------------ reference
     def _precompute_reference(self) -> None:
@@ -173,9 +174,7 @@ class TrackingEnv:
         self.prev_body_rot[i] = world.data.xmat[self.body_ids].reshape(24, 3, 3)
         self.history[i] = self._proprio(i)[None]
         if self.qp is not None:
-            self._qp_start = getattr(self, "_qp_start", np.zeros(self.config.num_envs, dtype=int))
-            self._qp_start[i] = k
-            self.qp[i].reset(ref.slice(k), state)
+            self.qp[i].reset(ref, state, start_frame=k)
 
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
         for i in range(self.config.num_envs):
@@ -206,7 +205,7 @@ class TrackingEnv:
     def _command(self, i: int, action: np.ndarray) -> Command:
         a = np.clip(action, -self.config.action_clip, self.config.action_clip)
         if self.qp is not None:
-            base = self.qp[i].act(self.states[i], (self.frame[i] - self._qp_start[i]) * self.dt)
+            base = self.qp[i].act(self.states[i], self.frame[i] * self.dt)
             base.q = base.q + self.config.residual_scale * a
             return base
         return Command.position(

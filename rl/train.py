@@ -222,7 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
     parser.add_argument("--dr", action="store_true", help="domain randomisation (sampled per env at start)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")
     config = TrainConfig(

@@ -166,13 +166,16 @@ class QPController:
         self.last_tau = np.zeros(self.num_dof)
 
     # ------------------------------------------------------------------ episode
-    def reset(self, motion: RobotMotion, state: State) -> None:
-        self.motion = motion
-        self.dt = motion.dt
-        self.ref = reference_from_motion(self.robot, motion, [*self.feet, self.pelvis, self.torso])
-        self.schedule = self._reference_schedule(motion)
+    def reset(self, motion: RobotMotion, state: State, start_frame: int = 0) -> None:
+        """Start tracking ``motion`` at ``start_frame`` (``act``'s ``t`` stays the clip time).
+        The reference terms are computed once per motion and reused by later resets."""
+        if getattr(self, "motion", None) is not motion:
+            self.motion = motion
+            self.dt = motion.dt
+            self.ref = reference_from_motion(self.robot, motion, [*self.feet, self.pelvis, self.torso])
+            self.schedule = self._reference_schedule(motion)
         self.contact_level = np.array(
-            [1.0 if self.schedule[0, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
+            [1.0 if self.schedule[start_frame, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
         )
         ramp = max(int(round(self.config.transition_time / self.dt)), 1)
         self._ramp_frames = ramp
