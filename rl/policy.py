@@ -69,3 +69,28 @@ class PolicyController:
             )
         self.last_action = action
         return command
+
+
+def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
+    """A slim copy of a training checkpoint (networks, normalisers, dimensions, config; no
+    optimiser state) that ``rl:`` / ``residual:`` load, e.g. into ``assets/policies/NAME/``."""
+    src = Path(checkpoint)
+    src = src / "model.pt" if src.is_dir() else src
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    slim = {
+        k: ckpt[k]
+        for k in (
+            "model",
+            "obs_dim",
+            "critic_dim",
+            "num_terms",
+            "config",
+            "total_steps",
+            "iteration",
+            "sigma",
+        )
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(slim, out)
+    return out

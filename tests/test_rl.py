@@ -95,3 +95,40 @@ def test_train_resume_and_track(tmp_path):
     assert len(list(csv.DictReader((out / "progress.csv").open()))) == 4
     result = track(load_motion("slow_squat").slice(0, 40), f"rl:{out / 'model.pt'}", seeds=1)
     assert result["rollouts"][0]["frames"] > 1
+    from rl.policy import export_policy
+
+    slim = export_policy(out, tmp_path / "slim" / "model.pt")
+    assert slim.stat().st_size < (out / "model.pt").stat().st_size  # no optimiser state
+    residual = track(load_motion("slow_squat").slice(0, 40), f"residual:{slim}", seeds=1)
+    assert residual["rollouts"][0]["elr"] == 1.0  # an untrained residual barely moves the QP
+
+
+def test_gym_wrapper_passes_sb3_check_env():
+    from stable_baselines3.common.env_checker import check_env
+
+    from motion.io import load_motion
+    from rl.gym_env import TrackingGymEnv
+
+    env = TrackingGymEnv(load_motion("slow_squat").slice(0, 60))
+    check_env(env, warn=True)
+    obs, _ = env.reset(seed=3)
+    obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+    assert obs.shape == env.observation_space.shape and np.isfinite(reward)
+
+
+def test_sb3_stock_ppo_trains_on_the_env():
+    from stable_baselines3 import PPO as SB3PPO
+
+    from motion.io import load_motion
+    from rl.gym_env import TrackingGymEnv
+
+    model = SB3PPO(
+        "MlpPolicy",
+        TrackingGymEnv(load_motion("slow_squat").slice(0, 60)),
+        n_steps=64,
+        batch_size=32,
+        n_epochs=1,
+        seed=0,
+    )
+    model.learn(total_timesteps=128)
+    assert model.num_timesteps >= 128
