@@ -13,10 +13,17 @@ class ControllerSpecError(ValueError):
 
 
 def _onnx(arg: str) -> Controller:
-    from rl.pbhc_onnx import OnnxPolicy
+    """A PBHC-exported policy, or one of ours (``python -m rl export-onnx``: a .json layout beside it)."""
+    from pathlib import Path
 
     if not arg:
         raise ControllerSpecError("onnx needs a path: --controller onnx:PATH/model.onnx")
+    if Path(arg).with_suffix(".json").is_file():
+        from rl.policy import OnnxActorController
+
+        return OnnxActorController(arg)
+    from rl.pbhc_onnx import OnnxPolicy
+
     return OnnxPolicy(arg)
 
 

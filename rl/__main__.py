@@ -1,4 +1,5 @@
-"""``python -m rl train ...`` (= ``kungfubot train``) and ``python -m rl export RUN --out FILE``."""
+"""``python -m rl train ...`` (= ``kungfubot train``), ``python -m rl export RUN --out FILE.pt``
+and ``python -m rl export-onnx RUN --out FILE.onnx``."""
 
 import argparse
 import sys
@@ -16,6 +17,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--out", required=True, help="e.g. assets/policies/NAME/model.pt")
         args = parser.parse_args(argv[1:])
         print(f"wrote {export_policy(args.run, args.out)}")
+        return 0
+    if argv[:1] == ["export-onnx"]:
+        from rl.policy import export_onnx
+
+        parser = argparse.ArgumentParser(prog="python -m rl export-onnx")
+        parser.add_argument("run", help="a kungfubot train output folder or model.pt")
+        parser.add_argument("--out", required=True, help="FILE.onnx (FILE.json gets the observation layout)")
+        args = parser.parse_args(argv[1:])
+        print(f"wrote {export_onnx(args.run, args.out)} and its .json layout")
         return 0
     if argv[:1] == ["train"]:
         argv = argv[1:]

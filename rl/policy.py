@@ -42,6 +42,10 @@ class PolicyController:
 
             self.qp = QPController()
 
+    def _actor(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.model.act_deterministic(torch.from_numpy(obs)[None])[0].numpy().astype(float)
+
     def reset(self, motion: RobotMotion, state: State) -> None:
         self.length = max(motion.duration, 1e-6)
         self.last_action = np.zeros(23)
@@ -57,8 +61,7 @@ class PolicyController:
             self.buffer[0] = proprioception(state, self.last_action, self.default)
         self._fresh = False
         obs = np.concatenate([self.buffer.ravel(), [min(t / self.length, 1.0)]]).astype(np.float32)
-        with torch.no_grad():
-            action = self.model.act_deterministic(torch.from_numpy(obs)[None])[0].numpy().astype(float)
+        action = self._actor(obs)
         if self.qp is not None:
             command = self.qp.act(state, t)
             command.q = command.q + RESIDUAL_SCALE * np.clip(action, -ACTION_CLIP, ACTION_CLIP)
@@ -93,4 +96,71 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(slim, out)
+    return out
+
+
+class OnnxActorController(PolicyController):
+    """An actor exported by ``export_onnx``: the same observation and action mapping as
+    ``PolicyController``, run by onnxruntime (``--controller onnx:FILE.onnx`` with its
+    ``FILE.json`` layout beside it)."""
+
+    def __init__(self, path: str | Path):
+        import onnxruntime as ort
+
+        path = Path(path)
+        layout = json.loads(path.with_suffix(".json").read_text())
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        self.residual = bool(layout["residual"])
+        self.history = int(layout["history"])
+        cfg = load_robot_config()
+        self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
+        self.name = f"onnx:{path}"
+        self.qp = None
+        if self.residual:
+            from wbc.controller import QPController
+
+            self.qp = QPController()
+
+    def _actor(self, obs: np.ndarray) -> np.ndarray:
+        return self.session.run(None, {"actor_obs": obs[None]})[0][0].astype(float)
+
+
+def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
+    """The deterministic actor (observation normalisation included) as ONNX, input
+    ``actor_obs`` (1, obs_dim), output ``action`` (1, 23), and ``out.json`` with its layout."""
+    from rl.env import actor_layout
+
+    controller = PolicyController(checkpoint)
+
+    class Actor(torch.nn.Module):
+        def __init__(self, model):
+            super().__init__()
+            self.model = model
+
+        def forward(self, x):
+            return self.model.act_deterministic(x)
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    obs_dim = int(controller.model.obs_norm.mean.shape[0])
+    torch.onnx.export(
+        Actor(controller.model),
+        torch.zeros(1, obs_dim),
+        out,
+        input_names=["actor_obs"],
+        output_names=["action"],
+        dynamo=False,
+    )
+    layout = {
+        "format": "kungfubot",
+        "residual": controller.residual,
+        "history": controller.history,
+        "action_scale": ACTION_SCALE,
+        "residual_scale": RESIDUAL_SCALE,
+        "action_clip": ACTION_CLIP,
+        "observation": [{"name": n, "size": k} for n, k in actor_layout(controller.history)],
+    }
+    out.with_suffix(".json").write_text(json.dumps(layout, indent=1))
     return out

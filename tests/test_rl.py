@@ -132,3 +132,21 @@ def test_sb3_stock_ppo_trains_on_the_env():
     )
     model.learn(total_timesteps=128)
     assert model.num_timesteps >= 128
+
+
+def test_onnx_export_runs_as_a_controller(tmp_path):
+    from benchmarks.controllers import make_controller
+    from motion.io import load_motion
+    from rl.policy import PolicyController, export_onnx
+    from rl.train import Runner, TrainConfig
+    from sim.rollout import rollout
+
+    out = tmp_path / "run"
+    Runner(TrainConfig(motion="slow_squat", num_envs=1, steps_per_env=4, max_steps=4), out).train(
+        progress=False
+    )
+    onnx_path = export_onnx(out, tmp_path / "actor.onnx")
+    motion = load_motion("slow_squat").slice(0, 20)
+    a = rollout(make_controller(f"onnx:{onnx_path}"), motion)
+    b = rollout(PolicyController(out), motion)
+    np.testing.assert_allclose(a.achieved.dof_pos, b.achieved.dof_pos, atol=1e-4)  # same policy, two runtimes
