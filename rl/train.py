@@ -94,6 +94,11 @@ class Runner:
         self.iteration, self.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
         self.env.sigma.load_state_dict(ckpt["sigma"])
         self.env.curricula.load_state_dict(ckpt["curricula"])
+        log = self.out / "progress.csv"
+        if log.exists():  # iterations after the checkpoint were lost with the kill: drop their rows
+            lines = log.read_text().splitlines(keepends=True)
+            kept = [lines[0]] + [r for r in lines[1:] if int(r.split(",", 1)[0]) <= self.iteration]
+            log.write_text("".join(kept))
 
     # ------------------------------------------------------------------ loop
     def collect(self, obs: np.ndarray, critic: np.ndarray):
@@ -216,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         "--residual", action="store_true", help="learn a residual on top of the QP controller"
     )
     parser.add_argument("--envs", type=int, default=8)
+    parser.add_argument("--steps-per-env", type=int, default=24, help="transitions per env per PPO update")
     parser.add_argument("--minutes", type=float)
     parser.add_argument("--steps", type=int)
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
@@ -229,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give --minutes or --steps")
     config = TrainConfig(
         motion=args.motion, num_envs=args.envs, max_steps=args.steps, minutes=args.minutes,
+        steps_per_env=args.steps_per_env,
         residual=args.residual, dr=args.dr, seed=args.seed,
     )  # fmt: skip
     out = args.resume or args.out
@@ -236,9 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.resume:
         runner.load(args.resume / "model.pt")
         print(f"resumed {args.resume}: iteration {runner.iteration}, {runner.total_steps} steps")
-    (out / "command.txt").write_text(
-        "kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n"
-    )
+    with (out / "command.txt").open("a") as f:  # every command that contributed to this run
+        f.write("kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n")
     path = runner.train()
     print(
         f"wrote {path} ({runner.total_steps} steps, {runner.iteration} iterations), curve {out / 'progress.csv'}"

@@ -150,3 +150,16 @@ def test_onnx_export_runs_as_a_controller(tmp_path):
     a = rollout(make_controller(f"onnx:{onnx_path}"), motion)
     b = rollout(PolicyController(out), motion)
     np.testing.assert_allclose(a.achieved.dof_pos, b.achieved.dof_pos, atol=1e-4)  # same policy, two runtimes
+
+
+@pytest.mark.parametrize("name", ["pbhc_horse_stance", "residual_horse_stance"])
+def test_committed_policies_load_and_act(name):
+    from pathlib import Path
+
+    from benchmarks.track import track
+    from motion.io import load_motion
+
+    ckpt = Path(__file__).resolve().parents[1] / "results" / "rl" / name / "model.pt"
+    kind = "residual" if name.startswith("residual") else "rl"
+    result = track(load_motion("slow_squat").slice(0, 20), f"{kind}:{ckpt}", seeds=1)
+    assert result["rollouts"][0]["frames"] > 1
