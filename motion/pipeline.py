@@ -36,6 +36,10 @@ class PipelineConfig:
     ema_alpha: float = 0.5
     transition_seconds: float = 0.5
     scale: float | None = None
+    # Standing feet held exactly where they landed (equality rows in the IK). Measured on the
+    # human library: inner-frame slide 0.04-1.6 -> 0.0-0.3 mm/frame, but the QP then fell
+    # on human_horse_stance_punch (ELR 1.0 -> 0.35), so it is off by default.
+    hard_foot_lock: bool = False
     lock_feet: bool = False  # hold stance feet still in the IK; off: on the human library it cut foot slide
     # little (0.6 -> 0.4 mm/frame) and made the QP fall on two more clips (measured 2026-12-12)
 
@@ -79,9 +83,15 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
     human_feet = np.stack([joints[names["left_ankle"]], joints[names["right_ankle"]]], axis=1)
     eps_here = config.eps_vel * (config.contact_fps / config.fps) ** 2
     human_stance = pbhc_contact_mask(human_feet, eps_here, config.eps_height + human_feet[..., 2].min())
-    retargeter = Retargeter(RetargetConfig(skeleton=config.skeleton, scale=config.scale))
+    retargeter = Retargeter(
+        RetargetConfig(skeleton=config.skeleton, scale=config.scale, hard_foot_lock=config.hard_foot_lock,
+                       locked_foot_weight=1.0 if config.hard_foot_lock else RetargetConfig.locked_foot_weight)
+    )  # fmt: skip
     result = retargeter.retarget(
-        joints, config.fps, name=human.name, stance=human_stance if config.lock_feet else None
+        joints,
+        config.fps,
+        name=human.name,
+        stance=human_stance if (config.lock_feet or config.hard_foot_lock) else None,
     )
     report["retarget"] = {
         "scale": result.scale,

@@ -48,6 +48,7 @@ class RetargetConfig:
     smoothness: float = 1e-2
     first_frame_iterations: int = 60
     locked_foot_weight: float = 20.0  # weight multiplier of a standing foot's targets
+    hard_foot_lock: bool = False  # standing feet stay exactly where they landed (IK equality rows)
     weights: dict[str, float] = field(default_factory=dict)  # overrides of assets/retarget.toml
 
 
@@ -93,6 +94,7 @@ class Retargeter:
         self.qp.settings.eps_abs = 1e-8
         self.qp.settings.verbose = False
         self._qp_ready = False
+        self._eq_qps: dict[int, proxqp.dense.QP] = {}
 
     def robot_leg_length(self) -> float:
         q = self.robot.configuration(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(self.robot.num_dof))
@@ -145,7 +147,10 @@ class Retargeter:
         q_prev: np.ndarray | None,
         iterations: int,
         weights: np.ndarray,
+        locks: dict[int, np.ndarray] | None = None,
     ):
+        """Gauss-Newton steps of the IK QP; ``locks`` maps target indices to positions that
+        the frame must reach exactly (equality rows), e.g. standing feet."""
         model, data = self.model, self.data
         cfg = self.robot.config
         idx_v, idx_q = self.robot.idx_v, self.robot.idx_q
@@ -172,13 +177,26 @@ class Retargeter:
                 g -= mu * pin.difference(model, q, q_prev)
             lb[idx_v] = cfg.dof_lower - q[idx_q]
             ub[idx_v] = cfg.dof_upper - q[idx_q]
-            if not self._qp_ready:
-                self.qp.init(H, g, None, None, None, None, None, lb, ub)
-                self._qp_ready = True
-            else:
-                self.qp.update(H, g, None, None, None, None, None, lb, ub)
-            self.qp.solve()
-            dq = self.qp.results.x
+            dq = None
+            if locks:
+                rows = [3 * k + np.arange(3) for k in locks]
+                A = jac[np.concatenate(rows)]
+                b = np.concatenate([locks[k] - pos[k] for k in locks])
+                qp = self._eq_qps.setdefault(len(b), proxqp.dense.QP(model.nv, len(b), 0, True))
+                qp.settings.eps_abs = 1e-8
+                qp.settings.verbose = False
+                qp.init(H, g, A, b, None, None, None, lb, ub)
+                qp.solve()
+                if qp.results.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED:
+                    dq = qp.results.x
+            if dq is None:
+                if not self._qp_ready:
+                    self.qp.init(H, g, None, None, None, None, None, lb, ub)
+                    self._qp_ready = True
+                else:
+                    self.qp.update(H, g, None, None, None, None, None, lb, ub)
+                self.qp.solve()
+                dq = self.qp.results.x
             q = pin.integrate(model, q, dq)
             if np.linalg.norm(dq) < 1e-6:
                 break
@@ -229,9 +247,25 @@ class Retargeter:
         root_pos, root_quat, dof = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, cfg.num_dof))
         residual = np.zeros(n)
         q_prev = None
+        foot_points = [
+            [self.frames.index(n) for n in names if n in self.frames] for names in self.FOOT_TARGETS
+        ]
+        held: list[dict[int, np.ndarray] | None] = [None, None]
         for t in range(n):
             iterations = self.config.first_frame_iterations if t == 0 else self.config.iterations
-            q, residual[t] = self._solve_frame(q, targets[t], q_prev, iterations, frame_weights[t])
+            locks = {}
+            if self.config.hard_foot_lock and stance is not None:
+                for foot in range(2):
+                    if stance[t, foot] < 0.5:
+                        held[foot] = None
+                    elif held[foot] is not None:
+                        locks.update(held[foot])
+            q, residual[t] = self._solve_frame(q, targets[t], q_prev, iterations, frame_weights[t], locks)
+            if self.config.hard_foot_lock and stance is not None:
+                pos = self._positions()
+                for foot in range(2):  # a foot that just landed is held where the IK put it
+                    if stance[t, foot] >= 0.5 and held[foot] is None:
+                        held[foot] = {k: pos[k].copy() for k in foot_points[foot]}
             q_prev = q.copy()
             root_pos[t] = q[:3]
             root_quat[t] = np.r_[q[6], q[3:6]]

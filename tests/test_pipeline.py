@@ -150,3 +150,18 @@ def test_stance_feet_targets_are_locked_where_they_touched_down():
     np.testing.assert_allclose(locked[6:, left], targets[6:, left])  # free again after lift-off
     others = [i for i in range(len(retargeter.frames)) if i not in left]
     np.testing.assert_allclose(locked[:, others], targets[:, others])
+
+
+def test_hard_foot_lock_keeps_standing_feet_still():
+    from motion.human_library import human_clips
+    from motion.pipeline import PipelineConfig, process
+    from motion.robot import default_robot
+
+    human = human_clips()["squat"]
+    motion, _ = process(human, PipelineConfig(skeleton="cmu", hard_foot_lock=True, transition_seconds=0.0))
+    robot = default_robot()
+    feet = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, robot.config.feet_bodies)
+    stance = motion.contact_mask > 0.5
+    both = stance[1:] & stance[:-1]
+    slide = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)
+    assert slide[both].max() < 1e-4  # m per frame
