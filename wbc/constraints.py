@@ -21,13 +21,6 @@ from wbc.dynamics import DynamicsState
 CORNERS_PER_FOOT = 4
 
 
-def sole_corners(half_size, center) -> np.ndarray:
-    """The 4 bottom corners of a foot box in the ankle-roll frame (4, 3)."""
-    hx, hy, hz = half_size
-    cx, cy, cz = center
-    return np.array([[cx + sx * hx, cy + sy * hy, cz - hz] for sx in (1, -1) for sy in (1, -1)])
-
-
 def contact_jacobian(dyn: DynamicsState, frame_id: int, corners_local: np.ndarray) -> np.ndarray:
     """Stacked linear Jacobians (3 K, nv) of the sole corners, world axes:
     ``J_c = J_v - [r]_x J_w`` with ``r`` the corner's world offset from the frame origin."""

@@ -23,6 +23,7 @@ import pinocchio as pin
 
 from motion import support
 from motion.contact import stance_mask
+from motion.correct import sole_points
 from motion.format import RobotMotion
 from motion.robot import RobotModel
 from sim.command import Command, State
@@ -115,13 +116,8 @@ class QPController:
         self.feet = [self.robot.frame_id(b) for b in cfg.feet_bodies]
         self.pelvis = self.robot.frame_id(cfg.root_body)
         self.torso = self.robot.frame_id(cfg.torso_body)
-        box = {b.body: b for b in cfg.collision_boxes}
-        self.corners = []
-        for body in cfg.feet_bodies:
-            half = np.array(box[body].half_size) - np.array(
-                [self.config.sole_margin, self.config.sole_margin, 0.0]
-            )
-            self.corners.append(cons.sole_corners(half, box[body].pos))
+        soles = sole_points(self.robot, margin=self.config.sole_margin)
+        self.corners = [soles[body] for body in cfg.feet_bodies]
         self.nf = len(self.feet) * cons.CORNERS_PER_FOOT * 3
         self.n = self.nv + self.nf
         self.n_eq = 6 + 6 * len(self.feet)
