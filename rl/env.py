@@ -11,7 +11,8 @@ projected_gravity (3), last_action (23)]`` for the current step and the ``histor
 previous ones (newest first), then the phase ``t / T`` (1). Critic observation: the actor
 observation, then the 24 reference body positions relative to the robot's pelvis in its
 heading frame (72), the root linear velocity in the pelvis frame (3) and the randomised
-physical parameters (7).
+physical parameters (8, ``WorldConfig.physical_parameters``; resampled at every episode
+start when domain randomisation is on).
 
 Action: joint-target offsets, ``q* = q_default + 0.25 clip(a, +-100)`` with the config
 gains; in residual mode ``q* = q*_QP + residual_scale * a`` on top of the QP command
@@ -26,6 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from motion.config import load_robot_config
+from motion import rotations
 from motion.format import RobotMotion
 from motion.robot import default_robot
 from rl import rewards as R
@@ -35,7 +37,7 @@ from sim.world import World, WorldConfig
 
 PROPRIO = 23 + 23 + 3 + 3 + 23
 ACTION_SCALE, ACTION_CLIP, RESIDUAL_SCALE = 0.25, 100.0, 0.05
-CRITIC_EXTRA = 72 + 3 + 7
+CRITIC_EXTRA = 72 + 3 + 8
 UPPER_BODIES = ("waist_yaw_link", "waist_roll_link", "torso_link")
 
 
@@ -63,6 +65,7 @@ class EnvConfig:
     residual_scale: float = RESIDUAL_SCALE
     rsi: bool = True
     domain_randomization: DomainRandomization | None = None
+    resample_dr: bool = True  # draw new physical parameters at every episode start
     sigma_fixed: bool = False
     seed: int = 0
     extra: dict = field(default_factory=dict)
@@ -81,15 +84,15 @@ def proprioception(state: State, last_action: np.ndarray, default_dof_pos: np.nd
     )
 
 
-def _rot_angle(rel: np.ndarray) -> np.ndarray:
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    return np.arccos(cos)
+def _rot_angle(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Angle [rad] of the rotation between unit quaternions (wxyz), elementwise."""
+    rel = rotations.multiply(rotations.conjugate(q_ref), q)
+    return 2.0 * np.arctan2(np.linalg.norm(rel[..., 1:], axis=-1), np.abs(rel[..., 0]))
 
 
-def _ang_vel(rot_now: np.ndarray, rot_prev: np.ndarray, dt: float) -> np.ndarray:
-    rel = rot_now @ np.swapaxes(rot_prev, -1, -2)
-    shape = rel.shape[:-2]
-    return Rotation.from_matrix(rel.reshape(-1, 3, 3)).as_rotvec().reshape(*shape, 3) / dt
+def _ang_vel(q_now: np.ndarray, q_prev: np.ndarray, dt: float) -> np.ndarray:
+    """World-frame angular velocity from two orientations (wxyz) one ``dt`` apart."""
+    return rotations.log(rotations.multiply(q_now, rotations.conjugate(q_prev))) / dt
 
 
 class TrackingEnv:
@@ -126,7 +129,7 @@ class TrackingEnv:
         self.last_action = np.zeros((n, 23))
         self.history = np.zeros((n, c.history, PROPRIO))
         self.prev_body_pos = np.zeros((n, 24, 3))
-        self.prev_body_rot = np.tile(np.eye(3), (n, 24, 1, 1))
+        self.prev_body_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 24, 1))
         self.states: list[State] = [None] * n  # type: ignore[list-item]
         self.physical = np.array([list(wc.physical_parameters().values()) for wc in self.world_configs])
         self.qp = None
@@ -141,11 +144,12 @@ class TrackingEnv:
         ref, robot = self.ref, self.robot
         bodies = self.cfg.metric_bodies
         pos, rot = robot.body_poses(ref.root_pos, ref.root_quat, ref.dof_pos, bodies)
-        self.ref_body_pos, self.ref_body_rot = pos, rot
+        quat = rotations.xyzw_to_wxyz(Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat())
+        self.ref_body_pos, self.ref_body_quat = pos, quat.reshape(*rot.shape[:2], 4)
         self.ref_body_vel = np.gradient(pos, self.dt, axis=0) if self.T > 1 else np.zeros_like(pos)
         ang = np.zeros_like(pos)
         if self.T > 1:
-            ang[1:] = _ang_vel(rot[1:], rot[:-1], self.dt)
+            ang[1:] = _ang_vel(self.ref_body_quat[1:], self.ref_body_quat[:-1], self.dt)
             ang[0] = ang[1]
         self.ref_body_ang_vel = ang
         self.ref_dof_vel = ref.dof_vel
@@ -159,6 +163,11 @@ class TrackingEnv:
         ref = self.ref
         k = int(self.rng.integers(0, max(self.T - 2, 1))) if self.config.rsi else 0
         world = self.worlds[i]
+        dr = self.config.domain_randomization
+        if dr is not None and self.config.resample_dr:
+            self.world_configs[i] = dr.sample(self.rng, self.ref.duration)
+            world.set_physical(self.world_configs[i])
+            self.physical[i] = list(self.world_configs[i].physical_parameters().values())
         state = world.reset(
             ref.root_pos[k],
             ref.root_quat[k],
@@ -171,7 +180,7 @@ class TrackingEnv:
         self.last_action[i] = 0.0
         self.states[i] = state
         self.prev_body_pos[i] = world.data.xpos[self.body_ids]
-        self.prev_body_rot[i] = world.data.xmat[self.body_ids].reshape(24, 3, 3)
+        self.prev_body_quat[i] = world.data.xquat[self.body_ids]
         self.history[i] = self._proprio(i)[None]
         if self.qp is not None:
             self.qp[i].reset(ref, state, start_frame=k)
@@ -185,20 +194,24 @@ class TrackingEnv:
     def _proprio(self, i: int) -> np.ndarray:
         return proprioception(self.states[i], self.last_action[i], self.cfg.default_dof_pos)
 
-    def _critic_extra(self, i: int) -> np.ndarray:
-        s = self.states[i]
-        rot = Rotation.from_quat(s.root_quat[[1, 2, 3, 0]])
-        yaw = Rotation.from_euler("z", rot.as_euler("ZYX")[0])
-        k = min(self.frame[i], self.T - 1)
-        rel = yaw.inv().apply(self.ref_body_pos[k] - s.root_pos)
-        lin = rot.inv().apply(s.root_lin_vel)
-        return np.concatenate([rel.ravel(), lin, self.physical[i]])
+    def _critic_extra(self) -> np.ndarray:
+        """(N, CRITIC_EXTRA): reference bodies in the robot's heading frame, pelvis-frame
+        linear velocity, randomised physical parameters."""
+        root_pos = np.stack([s.root_pos for s in self.states])
+        root_quat = np.stack([s.root_quat for s in self.states])
+        lin_world = np.stack([s.root_lin_vel for s in self.states])
+        k = np.minimum(self.frame, self.T - 1)
+        heading = rotations.from_axis_angle(np.array([0.0, 0.0, 1.0]), rotations.yaw(root_quat))
+        rel = self.ref_body_pos[k] - root_pos[:, None]
+        rel = rotations.rotate_inverse(np.repeat(heading[:, None], rel.shape[1], axis=1), rel)
+        lin = rotations.rotate_inverse(root_quat, lin_world)
+        return np.concatenate([rel.reshape(len(k), -1), lin, self.physical], axis=1)
 
     def _observations(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.config.num_envs
         phase = (self.frame / max(self.T - 1, 1))[:, None]
         obs = np.concatenate([self.history.reshape(n, -1), phase], axis=1)
-        critic = np.concatenate([obs, np.stack([self._critic_extra(i) for i in range(n)])], axis=1)
+        critic = np.concatenate([obs, self._critic_extra()], axis=1)
         return obs.astype(np.float32), critic.astype(np.float32)
 
     # ------------------------------------------------------------------ step
@@ -214,28 +227,25 @@ class TrackingEnv:
 
     def step(self, actions: np.ndarray):
         n = self.config.num_envs
-        s = {k: [] for k in ("body_pos", "body_rot", "body_vel", "body_ang_vel", "dof_pos", "dof_vel", "torque",
-                             "foot_contact", "foot_force", "foot_vel_xy", "fell")}  # fmt: skip
+        s = {k: [] for k in ("body_pos", "body_quat", "dof_pos", "dof_vel", "torque", "foot_contact",
+                             "foot_force", "fell")}  # fmt: skip
         for i in range(n):
             world = self.worlds[i]
             state = world.step(self._command(i, actions[i]))
             self.states[i] = state
-            pos = world.data.xpos[self.body_ids].copy()
-            rot = world.data.xmat[self.body_ids].reshape(24, 3, 3).copy()
-            vel = (pos - self.prev_body_pos[i]) / self.dt
-            s["body_pos"].append(pos)
-            s["body_rot"].append(rot)
-            s["body_vel"].append(vel)
-            s["body_ang_vel"].append(_ang_vel(rot, self.prev_body_rot[i], self.dt))
-            self.prev_body_pos[i], self.prev_body_rot[i] = pos, rot
+            s["body_pos"].append(world.data.xpos[self.body_ids])
+            s["body_quat"].append(world.data.xquat[self.body_ids])
             s["dof_pos"].append(state.dof_pos)
             s["dof_vel"].append(state.dof_vel)
             s["torque"].append(world.last_torque)
             s["foot_contact"].append(state.foot_contact)
             s["foot_force"].append(state.foot_force)
-            s["foot_vel_xy"].append(vel[self.feet][:, :2])
             s["fell"].append(world.has_fallen(state))
         s = {k: np.array(v) for k, v in s.items()}
+        s["body_vel"] = (s["body_pos"] - self.prev_body_pos) / self.dt
+        s["body_ang_vel"] = _ang_vel(s["body_quat"], self.prev_body_quat, self.dt)
+        s["foot_vel_xy"] = s["body_vel"][:, self.feet, :2]
+        self.prev_body_pos, self.prev_body_quat = s["body_pos"].copy(), s["body_quat"].copy()
         self.frame += 1
         self.episode_steps += 1
         k = np.minimum(self.frame, self.T - 1)
@@ -248,7 +258,7 @@ class TrackingEnv:
             ref_contact=(self.ref.contact_mask[k] >= 0.5).astype(float),
             action=np.asarray(actions, dtype=float),
             last_action=self.last_action.copy(),
-            body_rot_angle=_rot_angle(np.swapaxes(self.ref_body_rot[k], -1, -2) @ s["body_rot"]),
+            body_rot_angle=_rot_angle(self.ref_body_quat[k], s["body_quat"]),
         )
         far = np.linalg.norm(s["body_pos"] - s["ref_body_pos"], axis=-1).max(axis=1) > self.curricula.theta
         time_out = self.frame >= self.T - 1
@@ -258,6 +268,7 @@ class TrackingEnv:
         rewards = R.reward_vector(
             errors, R.penalties(s, self.limits), self.sigma, self.curricula.alpha, self.dt
         )
+        self.sigma.update({name: float(e.mean()) for name, e in errors.items()})  # online, every step
         self.last_action = np.asarray(actions, dtype=float).copy()
         for i in range(n):
             self.history[i] = np.roll(self.history[i], 1, axis=0)

@@ -109,7 +109,7 @@ def gae(
 class PPO:
     def __init__(self, model: ActorCritic, config: PPOConfig):
         self.model, self.config = model, config
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
         self.lr = config.lr
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:

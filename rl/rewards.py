@@ -5,7 +5,7 @@ penalties are raw magnitudes multiplied by a negative weight and by the penalty
 curriculum factor ``alpha``. Weights and initial sigmas follow PBHC's released config.
 
 Adaptive sigma (paper §3.2): for each tracking term an EMA ``x_hat <- (1 - a) x_hat + a x``
-of the batch-mean error (a = 0.001), and ``sigma <- min(sigma, x_hat)``: sigma only
+of the batch-mean error (a = 0.001), updated at every env step, and ``sigma <- min(sigma, x_hat)``: sigma only
 decreases, towards the mean optimal tracking error. ``fixed=True`` keeps the initial
 sigmas (the paper's Table 12 ablation).
 """

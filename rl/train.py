@@ -2,8 +2,8 @@
 
 The runner owns the loop: collect ``steps_per_env`` transitions from every env, one PPO
 update (with the adaptive sigma and the curricula stepping once), a CSV row of the
-learning curve (``progress.csv``: rewards per term, sigma per term, alpha, theta, episode
-length, steps/s) and a checkpoint every ``save_every`` iterations (``model.pt`` with the
+learning curve (``progress.csv``, and the same scalars as TensorBoard logs in
+``tensorboard/``: rewards per term, sigma per term, alpha, theta, episode length, steps/s) and a checkpoint every ``save_every`` iterations (``model.pt`` with the
 networks, normalisers, optimiser, sigma, curricula and counters; loaded with
 ``torch.load(weights_only=True)``). ``--resume DIR`` continues from DIR's checkpoint: the
 step count, iteration, optimiser state and sigma carry on.
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from rl import rewards as R
@@ -32,7 +33,7 @@ from rl.ppo import PPO, ActorCritic, PPOConfig, gae
 class TrainConfig:
     motion: str = "slow_squat"
     num_envs: int = 8
-    steps_per_env: int = 24
+    steps_per_env: int = 96
     max_steps: int | None = None
     minutes: float | None = None
     save_every: int = 20
@@ -169,6 +170,7 @@ class Runner:
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
         columns += ["policy_loss", "value_loss", "entropy", "kl"]
         writer = csv.DictWriter(log, fieldnames=columns)
+        board = SummaryWriter(str(self.out / "tensorboard"))  # same scalars as the CSV, by step
         if new_log:
             writer.writeheader()
         obs, critic = self.env.reset()
@@ -185,7 +187,6 @@ class Runner:
             t0 = time.perf_counter()
             obs, critic, batch, lengths, errors = self.collect(obs, critic)
             stats = self.ppo.update(batch)
-            self.env.sigma.update({k: errors[k] for k in R.TRACKING_TERMS})
             self.env.curricula.step()
             steps = c.num_envs * c.steps_per_env
             self.iteration += 1
@@ -207,10 +208,14 @@ class Runner:
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
             writer.writerow(row)
             log.flush()
+            for key, value in row.items():
+                if key not in ("iteration", "total_steps") and value != "":
+                    board.add_scalar(key, float(value), self.total_steps)
             if self.iteration % c.save_every == 0:
                 self.save()
         bar.close()
         log.close()
+        board.close()
         return self.save()
 
 
@@ -221,12 +226,12 @@ def main(argv: list[str] | None = None) -> int:
         "--residual", action="store_true", help="learn a residual on top of the QP controller"
     )
     parser.add_argument("--envs", type=int, default=8)
-    parser.add_argument("--steps-per-env", type=int, default=24, help="transitions per env per PPO update")
+    parser.add_argument("--steps-per-env", type=int, default=96, help="transitions per env per PPO update")
     parser.add_argument("--minutes", type=float)
     parser.add_argument("--steps", type=int)
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
     parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
-    parser.add_argument("--dr", action="store_true", help="domain randomisation (sampled per env at start)")
+    parser.add_argument("--dr", action="store_true", help="domain randomisation (resampled at every episode start)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)

@@ -2,8 +2,10 @@
 
 Friction x U(0.2, 1.2) of the nominal floor friction, PD gains x U(0.9, 1.1), every link
 mass x U(0.9, 1.1), pelvis CoM offset U(-0.05, 0.05) m in x/y and U(-0.01, 0.01) m in z,
-and optional pushes (a velocity kick of ``push_velocity`` m/s to the pelvis every 5-10 s,
-applied as a 0.1 s force). Control delay and torque perturbations arrive with the RL env.
+a control delay of 0-2 physics substeps (0-10 ms at 200 Hz), a random joint torque of up to
+0.05 x the effort limit redrawn every control step, and optional pushes (a velocity kick of
+``push_velocity`` m/s to the pelvis every 5-10 s, applied as a 0.1 s force). Every entry
+is switched off by ``None`` (``False`` for pushes).
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ class DomainRandomization:
     link_mass: tuple[float, float] | None = (0.9, 1.1)
     base_com_xy: float | None = 0.05
     base_com_z: float | None = 0.01
+    control_delay: tuple[int, int] | None = (0, 2)  # physics substeps, inclusive
+    torque_perturbation: float | None = 0.05  # fraction of the effort limit
     pushes: bool = False
     push_velocity: float = 0.1
     push_interval: tuple[float, float] = (5.0, 10.0)
@@ -49,6 +53,11 @@ class DomainRandomization:
                 float(rng.uniform(-xy, xy)),
                 float(rng.uniform(-z, z)),
             )
+        if self.control_delay:
+            world.control_delay = int(rng.integers(self.control_delay[0], self.control_delay[1] + 1))
+        if self.torque_perturbation:
+            world.torque_perturbation = float(self.torque_perturbation)
+        world.seed = int(rng.integers(2**31))
         world.pushes = self.sample_pushes(rng, duration) if self.pushes else []
         return world
 

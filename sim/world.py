@@ -12,7 +12,7 @@ physics substep.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -31,7 +31,8 @@ class WorldConfig:
 
     ``friction_scale`` multiplies the floor friction, ``added_base_mass`` [kg] is added to
     the pelvis, ``kp_scale`` / ``kd_scale`` scale the command gains, ``push`` is an
-    optional external force schedule on the pelvis (see ``Push``).
+    optional external force schedule on the pelvis (see ``Push``). All of them can be
+    changed on a built world with ``World.set_physical`` (no recompilation).
     """
 
     physics_hz: int | None = None  # None: the config's value
@@ -43,6 +44,9 @@ class WorldConfig:
     kp_scale: float = 1.0
     kd_scale: float = 1.0
     pushes: list[Push] = field(default_factory=list)
+    control_delay: int = 0  # physics substeps the new command waits (the old one holds meanwhile)
+    torque_perturbation: float = 0.0  # per control step, U(+-f) x effort limit added to each joint
+    seed: int = 0  # for the torque perturbation
 
     def physical_parameters(self) -> dict[str, float]:
         """The randomised values as one flat dict (what an asymmetric critic may see)."""
@@ -54,6 +58,7 @@ class WorldConfig:
             "base_com_offset_x": self.base_com_offset[0],
             "base_com_offset_y": self.base_com_offset[1],
             "base_com_offset_z": self.base_com_offset[2],
+            "control_delay": float(self.control_delay),
         }
 
 
@@ -89,6 +94,7 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
         body = spec.body(body_name)
         body.mass *= factor
         body.inertia = [factor * i for i in body.inertia]
+        body.fullinertia = [factor * i for i in body.fullinertia]  # what URDF bodies carry
     pelvis.mass += world.added_base_mass
     pelvis.ipos = [a + b for a, b in zip(pelvis.ipos, world.base_com_offset, strict=True)]
 
@@ -168,12 +174,22 @@ class World:
 
     def __init__(self, config: RobotConfig | None = None, world_config: WorldConfig | None = None):
         self.config = config or load_robot_config()
-        self.world_config = world_config or WorldConfig()
-        self.spec = build_spec(self.config, self.world_config)
+        world_config = world_config or WorldConfig()
+        nominal = replace(
+            world_config, friction_scale=1.0, added_base_mass=0.0, link_mass_scale={}, base_com_offset=(0, 0, 0)
+        )
+        self.spec = build_spec(self.config, nominal)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
+        m = self.model
+        self._nominal = {
+            "body_mass": m.body_mass.copy(),
+            "body_inertia": m.body_inertia.copy(),
+            "body_ipos": m.body_ipos.copy(),
+            "geom_friction": m.geom_friction.copy(),
+        }
         self.physics_hz = round(1.0 / self.model.opt.timestep)
-        self.control_hz = self.world_config.control_hz or self.config.control_hz
+        self.control_hz = world_config.control_hz or self.config.control_hz
         if self.physics_hz % self.control_hz:
             raise ValueError(
                 f"physics rate {self.physics_hz} Hz is not a multiple of control {self.control_hz} Hz"
@@ -194,8 +210,33 @@ class World:
             [self.model.sensor(f"{b}_touch").adr[0] for b in self.config.feet_bodies]
         )
         self.effort_limit = self.config.effort_limit
-        self.kp_scale, self.kd_scale = self.world_config.kp_scale, self.world_config.kd_scale
         self.last_torque = np.zeros(self.config.num_dof)
+        self._previous: Command | None = None
+        self.set_physical(world_config)
+
+    def set_physical(self, world_config: WorldConfig) -> None:
+        """Apply ``world_config``'s physical parameters to the compiled model in place.
+
+        Gives the same model as compiling ``build_spec(config, world_config)`` (tested), at
+        a fraction of the cost, so domain randomisation can resample at every episode.
+        The rates (``physics_hz``, ``control_hz``) cannot change here.
+        """
+        m, nominal = self.model, self._nominal
+        m.body_mass[:] = nominal["body_mass"]
+        m.body_inertia[:] = nominal["body_inertia"]
+        m.body_ipos[:] = nominal["body_ipos"]
+        for name, factor in world_config.link_mass_scale.items():
+            b = m.body(name).id
+            m.body_mass[b] *= factor
+            m.body_inertia[b] *= factor
+        m.body_mass[self.pelvis_id] += world_config.added_base_mass
+        m.body_ipos[self.pelvis_id] += np.asarray(world_config.base_com_offset, dtype=float)
+        m.geom_friction[:] = nominal["geom_friction"]
+        m.geom_friction[:, 0] *= world_config.friction_scale
+        mujoco.mj_setConst(m, self.data)
+        self.world_config = world_config
+        self.kp_scale, self.kd_scale = world_config.kp_scale, world_config.kd_scale
+        self.rng = np.random.default_rng(world_config.seed)
 
     @property
     def time(self) -> float:
@@ -216,6 +257,7 @@ class World:
     ) -> State:
         """Place the robot; velocities are world-frame (angular converted to MuJoCo's local)."""
         mujoco.mj_resetData(self.model, self.data)
+        self._previous = None
         d = self.data
         d.qpos[:3] = root_pos
         d.qpos[3:7] = np.asarray(root_quat) / np.linalg.norm(root_quat)
@@ -254,17 +296,35 @@ class World:
         self.data.ctrl[act] = command.q
 
     def step(self, command: Command) -> State:
-        """Advance one control period; the PD torque is recomputed at every physics substep."""
+        """Advance one control period; the PD torque is recomputed at every physics substep.
+
+        With ``control_delay`` d, the previous command holds for the first d substeps.
+        With ``torque_perturbation`` f, a torque U(-f, f) x effort limit, drawn once per
+        control period, is added to every joint (outside the actuators' clip).
+        """
+        wc, d = self.world_config, self.data
+        if wc.torque_perturbation:
+            f = wc.torque_perturbation * self.effort_limit
+            d.qfrc_applied[self.dof_idx] = self.rng.uniform(-f, f)
+        delay = min(wc.control_delay, self.substeps) if self._previous is not None else 0
+        if delay:
+            self.apply(self._previous)
+            self._substeps(delay)
         self.apply(command)
-        d = self.data
-        if self.world_config.pushes:
-            for _ in range(self.substeps):
-                self._apply_pushes()
-                mujoco.mj_step(self.model, d)
-        else:
-            mujoco.mj_step(self.model, d, self.substeps)
+        self._substeps(self.substeps - delay)
+        self._previous = command
         self.last_torque = d.actuator_force[self.actuator_idx].copy()
         return self.state()
+
+    def _substeps(self, count: int) -> None:
+        if count <= 0:
+            return
+        if self.world_config.pushes:
+            for _ in range(count):
+                self._apply_pushes()
+                mujoco.mj_step(self.model, self.data)
+        else:
+            mujoco.mj_step(self.model, self.data, count)
 
     def _apply_pushes(self) -> None:
         force = np.zeros(3)

@@ -115,3 +115,56 @@ def test_foot_touch_sensors_equal_contact_normal_forces():
             expected[feet.index(body)] += wrench[0]
     assert np.all(expected > 100.0)
     np.testing.assert_allclose(state.foot_force, expected, rtol=1e-9)
+
+
+def test_set_physical_matches_a_compiled_randomised_model():
+    """Resampling in place (per episode) must give the model the spec compiler would build;
+    a body scaled in mass is scaled in inertia too (same shape, same density change)."""
+    from sim.randomization import DomainRandomization
+    from sim.world import build_spec
+
+    config = load_robot_config()
+    sampled = DomainRandomization().sample(np.random.default_rng(4), 3.0)
+    compiled = build_spec(config, sampled).compile()
+    world = World()
+    world.set_physical(sampled)
+    m = world.model
+    for name in ("body_mass", "body_inertia", "body_ipos", "body_subtreemass", "dof_invweight0"):
+        np.testing.assert_allclose(getattr(m, name), getattr(compiled, name), atol=1e-9, err_msg=name)
+    colliding = (m.geom_contype > 0) | (m.geom_conaffinity > 0)
+    np.testing.assert_allclose(m.geom_friction[colliding], compiled.geom_friction[colliding])
+    pelvis = m.body(config.root_body).id
+    factor = sampled.link_mass_scale[config.root_body]
+    np.testing.assert_allclose(m.body_inertia[pelvis], factor * World().model.body_inertia[pelvis])
+    world.set_physical(WorldConfig())  # and back to nominal
+    np.testing.assert_allclose(world.mass, World().mass, atol=1e-12)
+
+
+def test_control_delay_holds_the_previous_command():
+    """With a delay of a whole control period the new command acts one period late."""
+    config = load_robot_config()
+    start = (np.array([0.0, 0.0, 0.8]), np.array([1.0, 0, 0, 0]), config.default_dof_pos)
+    hold = Command.position(config.default_dof_pos, config.kp, config.kd)
+    bend = Command.position(config.default_dof_pos + 0.3, config.kp, config.kd)
+    late, prompt = World(world_config=WorldConfig(control_delay=4)), World()
+    for w in (late, prompt):
+        w.reset(*start)
+        w.step(hold)
+    late_state, prompt_state = late.step(bend), prompt.step(hold)
+    np.testing.assert_allclose(late_state.dof_pos, prompt_state.dof_pos, atol=1e-12)
+    assert not np.allclose(late.step(bend).dof_pos, prompt.step(hold).dof_pos, atol=1e-4)
+
+
+def test_torque_perturbation_is_bounded_and_redrawn():
+    config = load_robot_config()
+    world = World(world_config=WorldConfig(torque_perturbation=0.05, seed=3))
+    world.reset(np.array([0.0, 0.0, 0.8]), np.array([1.0, 0, 0, 0]), config.default_dof_pos)
+    hold = Command.position(config.default_dof_pos, config.kp, config.kd)
+    draws = []
+    for _ in range(3):
+        world.step(hold)
+        draws.append(world.data.qfrc_applied[world.dof_idx].copy())
+    draws = np.array(draws)
+    assert np.all(np.abs(draws) <= 0.05 * config.effort_limit + 1e-12)
+    assert np.abs(draws).max() > 0.02 * config.effort_limit.min()
+    assert not np.allclose(draws[0], draws[1])
