@@ -99,6 +99,56 @@ def measure_retarget(frames: int = 300) -> dict:
     }
 
 
+def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_squat") -> dict:
+    """Throughput of the RL tracking env [env steps/s] against the raw physics of the same
+    worlds in the same run (``num_envs`` x decimation bare ``mj_step``s per control step):
+    the env alone (random actions), the env plus actor inference, and the residual mode
+    (the QP inside the env) with inference."""
+    import torch
+
+    from motion.io import load_motion
+    from rl.env import EnvConfig, TrackingEnv
+    from rl.ppo import ActorCritic, PPOConfig
+
+    torch.set_num_threads(1)  # as in training: one process per core (2 threads under load: 17x slower)
+    motion = load_motion(motion_name)
+    rng = np.random.default_rng(0)
+    out: dict[str, float] = {"num_envs": num_envs}
+
+    def rate(env: TrackingEnv, actor: ActorCritic | None, count: int) -> float:
+        obs, _ = env.reset()
+        start = time.perf_counter()
+        for _ in range(count):
+            if actor is None:
+                actions = rng.normal(size=(num_envs, 23))
+            else:
+                with torch.no_grad():
+                    actions = actor.act_deterministic(torch.from_numpy(obs)).numpy()
+            obs, *_ = env.step(actions)
+        return num_envs * count / (time.perf_counter() - start)
+
+    env = TrackingEnv(motion, EnvConfig(num_envs=num_envs))
+    start = time.perf_counter()
+    for _ in range(steps):
+        for world in env.worlds:
+            mujoco.mj_step(world.model, world.data, world.substeps)
+    out["raw_physics_steps_per_s"] = num_envs * steps / (time.perf_counter() - start)
+    model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
+    out["env_steps_per_s"] = rate(env, None, steps)
+    out["env_policy_steps_per_s"] = rate(env, model, steps)
+    residual = TrackingEnv(motion, EnvConfig(num_envs=num_envs, residual=True))
+    out["residual_policy_steps_per_s"] = rate(residual, model, max(steps // 4, 10))
+    raw = out["raw_physics_steps_per_s"]
+    out.update(
+        {
+            k.replace("_steps_per_s", "_ratio"): out[k] / raw
+            for k in list(out)
+            if k.endswith("_per_s") and k != "raw_physics_steps_per_s"
+        }
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot perf", description=__doc__)
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing")
@@ -110,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the QP controller with these backends (default: all installed)",
     )
     parser.add_argument("--retarget", action="store_true", help="also time the retargeting IK")
+    parser.add_argument("--env", action="store_true", help="also time the RL env against raw physics")
+    parser.add_argument("--envs", type=int, default=8, help="worlds in the RL env timing")
     args = parser.parse_args(argv)
     r = measure(args.steps, args.repeats)
     print(f"world: {r['physics_hz']} Hz physics, {r['control_hz']} Hz control, median of {args.repeats} runs")
@@ -123,6 +175,18 @@ def main(argv: list[str] | None = None) -> int:
             f"\nretargeting (front_kick, {rt['frames']} frames, robot FK targets): "
             f"{rt['frames_per_s']:.0f} frames/s, mean residual {rt['residual_mm']:.2f} mm"
         )
+    if args.env:
+        e = measure_env(args.envs)
+        print(
+            f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread [env steps/s] (ratio to raw physics)"
+        )
+        print(f"raw physics (N x decimation mj_step) {e['raw_physics_steps_per_s']:8.0f}")
+        for key, label in (
+            ("env", "env, random actions"),
+            ("env_policy", "env + actor inference"),
+            ("residual_policy", "residual (QP in env) + actor"),
+        ):
+            print(f"{label:<37}{e[key + '_steps_per_s']:8.0f}  ({e[key + '_ratio']:.2f})")
     if args.qp is not None:
         import qpsolvers
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from motion.config import load_robot_config
 from motion import rotations
+from motion.config import load_robot_config
 from motion.format import RobotMotion
 from motion.robot import default_robot
 from rl import rewards as R
@@ -127,6 +127,8 @@ class TrackingEnv:
         self.frame = np.zeros(n, dtype=int)
         self.episode_steps = np.zeros(n, dtype=int)
         self.last_action = np.zeros((n, 23))
+        self.air_time = np.zeros((n, 2))  # seconds since each foot last carried load
+        self.last_contact = np.ones((n, 2), dtype=bool)
         self.history = np.zeros((n, c.history, PROPRIO))
         self.prev_body_pos = np.zeros((n, 24, 3))
         self.prev_body_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 24, 1))
@@ -178,6 +180,7 @@ class TrackingEnv:
         )
         self.frame[i], self.episode_steps[i] = k, 0
         self.last_action[i] = 0.0
+        self.air_time[i], self.last_contact[i] = 0.0, True
         self.states[i] = state
         self.prev_body_pos[i] = world.data.xpos[self.body_ids]
         self.prev_body_quat[i] = world.data.xquat[self.body_ids]
@@ -228,7 +231,7 @@ class TrackingEnv:
     def step(self, actions: np.ndarray):
         n = self.config.num_envs
         s = {k: [] for k in ("body_pos", "body_quat", "dof_pos", "dof_vel", "torque", "foot_contact",
-                             "foot_force", "fell")}  # fmt: skip
+                             "foot_force", "foot_force_xyz", "collisions", "fell")}  # fmt: skip
         for i in range(n):
             world = self.worlds[i]
             state = world.step(self._command(i, actions[i]))
@@ -240,12 +243,22 @@ class TrackingEnv:
             s["torque"].append(world.last_torque)
             s["foot_contact"].append(state.foot_contact)
             s["foot_force"].append(state.foot_force)
+            forces, collisions = world.floor_contact_forces()
+            s["foot_force_xyz"].append(forces)
+            s["collisions"].append(collisions)
             s["fell"].append(world.has_fallen(state))
         s = {k: np.array(v) for k, v in s.items()}
         s["body_vel"] = (s["body_pos"] - self.prev_body_pos) / self.dt
         s["body_ang_vel"] = _ang_vel(s["body_quat"], self.prev_body_quat, self.dt)
         s["foot_vel_xy"] = s["body_vel"][:, self.feet, :2]
         self.prev_body_pos, self.prev_body_quat = s["body_pos"].copy(), s["body_quat"].copy()
+        # legged_gym's air time: contact filtered over two steps, rewarded at first contact
+        contact = s["foot_contact"] | self.last_contact
+        self.air_time += self.dt
+        s["touchdown"] = (contact & (self.air_time > self.dt)).astype(float)
+        s["air_time"] = self.air_time.copy()
+        self.air_time[contact] = 0.0
+        self.last_contact = s["foot_contact"].copy()
         self.frame += 1
         self.episode_steps += 1
         k = np.minimum(self.frame, self.T - 1)
@@ -265,9 +278,8 @@ class TrackingEnv:
         terminated = (s["fell"] | far) & ~time_out
         s["terminated"] = terminated
         errors = R.tracking_errors(s, self.upper, self.lower, self.feet)
-        rewards = R.reward_vector(
-            errors, R.penalties(s, self.limits), self.sigma, self.curricula.alpha, self.dt
-        )
+        raw_penalties = R.penalties(s, self.limits)
+        rewards = R.reward_vector(errors, raw_penalties, self.sigma, self.curricula.alpha, self.dt)
         self.sigma.update({name: float(e.mean()) for name, e in errors.items()})  # online, every step
         self.last_action = np.asarray(actions, dtype=float).copy()
         for i in range(n):
@@ -280,6 +292,7 @@ class TrackingEnv:
             "time_outs": time_out.copy(),
             "episode_steps": self.episode_steps.copy(),
             "errors": {k: float(v.mean()) for k, v in errors.items()},
+            "penalties": {k: float(v.mean()) for k, v in raw_penalties.items()},
             "fell": s["fell"].copy(),
         }
         for i in np.flatnonzero(dones):

@@ -37,10 +37,13 @@ PENALTY_TERMS: dict[str, float] = {
     "torque_limits": -5.0,  # sum of excursions past 98 % of the effort limit [N m]
     "slippage": -1.0,  # squared horizontal speed of feet in contact [m^2/s^2]
     "feet_contact_forces": -0.01,  # normal force above 400 N [N]
+    "stumble": -2.0,  # 1 when a foot's horizontal contact force exceeds 5x its vertical one
+    "collision": -30.0,  # contacts of the floor with bodies other than the feet
+    "feet_air_time": 1.0,  # a reward at touch-down: sum over feet of (air time - 0.5 s)
     "termination": -200.0,  # 1 on a terminal step that is not the end of the clip
 }
 TERM_NAMES = tuple(TRACKING_TERMS) + tuple(PENALTY_TERMS)
-REWARD_TERMS = {"contact_mask"}  # penalty-table entries that are rewards (no curriculum)
+REWARD_TERMS = {"contact_mask", "feet_air_time"}  # penalty-table entries that are rewards (no curriculum)
 
 
 @dataclass
@@ -125,6 +128,12 @@ def penalties(s: dict[str, np.ndarray], limits: dict[str, np.ndarray]) -> dict[s
         "torque_limits": np.clip(np.abs(s["torque"]) - 0.98 * limits["effort"], 0.0, None).sum(axis=-1),
         "slippage": (feet_speed2 * contact).sum(axis=-1),
         "feet_contact_forces": np.clip(s["foot_force"] - 400.0, 0.0, None).sum(axis=-1),
+        "stumble": np.any(
+            np.linalg.norm(s["foot_force_xyz"][..., :2], axis=-1) > 5.0 * np.abs(s["foot_force_xyz"][..., 2]),
+            axis=-1,
+        ).astype(float),
+        "collision": s["collisions"].astype(float),
+        "feet_air_time": (s["touchdown"] * (s["air_time"] - 0.5)).sum(axis=-1),
         "termination": s["terminated"].astype(float),
     }
 

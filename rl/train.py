@@ -231,7 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int)
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
     parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
-    parser.add_argument("--dr", action="store_true", help="domain randomisation (resampled at every episode start)")
+    parser.add_argument(
+        "--dr", action="store_true", help="domain randomisation (resampled at every episode start)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)

@@ -176,7 +176,11 @@ class World:
         self.config = config or load_robot_config()
         world_config = world_config or WorldConfig()
         nominal = replace(
-            world_config, friction_scale=1.0, added_base_mass=0.0, link_mass_scale={}, base_com_offset=(0, 0, 0)
+            world_config,
+            friction_scale=1.0,
+            added_base_mass=0.0,
+            link_mass_scale={},
+            base_com_offset=(0, 0, 0),
         )
         self.spec = build_spec(self.config, nominal)
         self.model = self.spec.compile()
@@ -212,6 +216,11 @@ class World:
         self.effort_limit = self.config.effort_limit
         self.last_torque = np.zeros(self.config.num_dof)
         self._previous: Command | None = None
+        # geom -> foot index (0 left, 1 right), -1 for any other body's geom
+        self.geom_foot = np.full(self.model.ngeom, -1)
+        for k, body in enumerate(self.foot_body_ids):
+            self.geom_foot[self.model.geom_bodyid == body] = k
+        self._wrench = np.zeros(6)
         self.set_physical(world_config)
 
     def set_physical(self, world_config: WorldConfig) -> None:
@@ -342,6 +351,22 @@ class World:
         """
         force = self.data.sensordata[self.foot_sensor_adr].copy()
         return force > 0.0, force
+
+    def floor_contact_forces(self) -> tuple[np.ndarray, int]:
+        """World-frame floor contact force summed per foot (2, 3) [N], and how many contacts
+        the floor makes with any other body (knees, hands, pelvis: undesired collisions)."""
+        m, d = self.model, self.data
+        feet, others = np.zeros((2, 3)), 0
+        for i in range(d.ncon):
+            contact = d.contact[i]
+            geom = contact.geom2 if contact.geom1 == self.floor_geom else contact.geom1
+            foot = self.geom_foot[geom]
+            if foot < 0:
+                others += 1
+                continue
+            mujoco.mj_contactForce(m, d, i, self._wrench)
+            feet[foot] += self._wrench[:3] @ contact.frame.reshape(3, 3)
+        return feet, others
 
     def state(self) -> State:
         d = self.data

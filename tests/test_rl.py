@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from motion.io import load_motion
 from rl import rewards as R
 from rl.env import CRITIC_EXTRA, PROPRIO, EnvConfig, TrackingEnv, actor_layout
 from rl.ppo import gae
@@ -163,3 +164,36 @@ def test_committed_policies_load_and_act(name):
     kind = "residual" if name.startswith("residual") else "rl"
     result = track(load_motion("slow_squat").slice(0, 20), f"{kind}:{ckpt}", seeds=1)
     assert result["rollouts"][0]["frames"] > 1
+
+
+def test_air_time_stumble_and_collision_terms_on_a_known_case():
+    """A foot that was in the air for 0.8 s and lands earns 0.3; a sideways shove 6x the
+    vertical load is a stumble; two knee contacts are two collisions."""
+    motion = load_motion("slow_squat")
+    env = TrackingEnv(motion, EnvConfig(num_envs=1, rsi=False))
+    env.reset()
+    env.last_contact[:] = [[False, True]]
+    env.air_time[:] = [[0.8 - env.dt, 0.0]]
+    *_, info = env.step(np.zeros((1, 23)))  # one step of ordinary stance: both feet down
+    s = {
+        "foot_force_xyz": np.array([[[60.0, 0.0, 10.0], [0.0, 0.0, 150.0]]]),
+        "collisions": np.array([2]),
+        "touchdown": np.array([[1.0, 0.0]]),
+        "air_time": np.array([[0.8, 0.02]]),
+        "foot_contact": np.array([[True, True]]),
+        "ref_contact": np.ones((1, 2)),
+        "foot_vel_xy": np.zeros((1, 2, 2)),
+        "foot_force": np.array([[10.0, 150.0]]),
+        "torque": np.zeros((1, 23)),
+        "action": np.zeros((1, 23)),
+        "last_action": np.zeros((1, 23)),
+        "dof_pos": env.cfg.default_dof_pos[None],
+        "dof_vel": np.zeros((1, 23)),
+        "terminated": np.array([False]),
+    }
+    p = R.penalties(s, env.limits)
+    assert p["feet_air_time"][0] == pytest.approx(0.3)
+    assert p["stumble"][0] == 1.0
+    assert p["collision"][0] == 2.0
+    assert info["penalties"]["feet_air_time"] == pytest.approx(0.3, abs=1e-9)
+    assert info["penalties"]["collision"] == 0.0

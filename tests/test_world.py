@@ -82,6 +82,11 @@ def test_standing_contact_forces_sum_to_weight():
     assert np.all(state.foot_contact)
     assert not world.has_fallen(state)
     assert np.mean(forces) == pytest.approx(weight, rel=0.01)
+    # the per-contact read-out (reward terms) agrees: vertical, no stumble, no other body down
+    feet, collisions = world.floor_contact_forces()
+    assert collisions == 0
+    assert feet[:, 2].sum() == pytest.approx(state.foot_force.sum(), rel=1e-6)
+    assert np.abs(feet[:, :2]).max() < 0.05 * weight
 
 
 def test_plain_pd_stance_topples():
