@@ -74,10 +74,19 @@ class ActorCritic(nn.Module):
         self.log_std = nn.Parameter(torch.full((action_dim,), float(np.log(config.init_std))))
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
-        return torch.distributions.Normal(self.actor(self.obs_norm(obs)), self.log_std.exp())
+        return self.distribution_normalized(self.obs_norm(obs))
 
     def value(self, critic_obs: torch.Tensor) -> torch.Tensor:
-        return self.critic(self.critic_norm(critic_obs))
+        return self.value_normalized(self.critic_norm(critic_obs))
+
+    # The update works on observations normalised at collection time: re-normalising them
+    # with the since-updated statistics would shift the old policy by itself (a KL of ~0.015
+    # per update, measured, that pinned the adaptive learning rate at its floor).
+    def distribution_normalized(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.actor(obs), self.log_std.exp())
+
+    def value_normalized(self, critic_obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(critic_obs)
 
     def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor(self.obs_norm(obs))
@@ -122,12 +131,12 @@ class PPO:
         for _ in range(c.epochs):
             order = torch.randperm(n)
             for idx in order.chunk(c.minibatches):
-                dist = model.distribution(batch["obs"][idx])
+                dist = model.distribution_normalized(batch["obs"][idx])
                 logp = dist.log_prob(batch["actions"][idx]).sum(-1)
                 ratio = torch.exp(logp - batch["logp"][idx])
                 a = adv[idx]
                 policy_loss = -torch.min(ratio * a, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * a).mean()
-                values = model.value(batch["critic_obs"][idx])
+                values = model.value_normalized(batch["critic_obs"][idx])
                 old = batch["values"][idx]
                 clipped = old + torch.clamp(values - old, -c.clip, c.clip)
                 ret = batch["returns"][idx]

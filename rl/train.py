@@ -114,9 +114,10 @@ class Runner:
             with torch.no_grad():
                 model.obs_norm.update(o)
                 model.critic_norm.update(co)
-                dist = model.distribution(o)
+                o, co = model.obs_norm(o), model.critic_norm(co)  # stored normalised (see ppo.py)
+                dist = model.distribution_normalized(o)
                 action = dist.sample()
-                values = model.value(co)
+                values = model.value_normalized(co)
             next_obs, next_critic, rewards, dones, info = self.env.step(action.numpy().astype(float))
             rewards = rewards.copy()
             time_outs = info["time_outs"]

@@ -197,3 +197,19 @@ def test_air_time_stumble_and_collision_terms_on_a_known_case():
     assert p["collision"][0] == 2.0
     assert info["penalties"]["feet_air_time"] == pytest.approx(0.3, abs=1e-9)
     assert info["penalties"]["collision"] == 0.0
+
+
+def test_update_sees_the_policy_that_collected_the_batch(tmp_path):
+    """The KL the adaptive learning rate reacts to must be the policy's own change: with a
+    learning rate of 0 it is exactly 0, although the observation statistics moved during
+    the rollout (before storing normalised observations it measured ~0.015, which held the
+    learning rate at its floor)."""
+    from rl.train import Runner, TrainConfig
+
+    runner = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=16), tmp_path)
+    obs, critic = runner.env.reset()
+    obs, critic, batch, *_ = runner.collect(obs, critic)
+    runner.ppo.lr = 0.0
+    stats = runner.ppo.update(batch)
+    assert stats["kl"] == pytest.approx(0.0, abs=1e-9)
+    assert runner.model.obs_norm.count > 30  # the statistics did move
