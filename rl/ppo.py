@@ -6,7 +6,9 @@ outputs, one value per reward term. GAE runs per head,
 ``delta_k = r_k + gamma V_k(s') (1 - d) - V_k(s)``, ``A_k = delta_k + gamma lambda (1 - d) A_k'``,
 and the policy uses the sum of the heads' advantages, normalised. Time-outs bootstrap
 (``d`` is 0 there and ``V(s')`` is the value of the time-out state). The value loss is the
-clipped MSE summed over heads. Adam with a KL-adaptive learning rate (desired KL 0.01).
+clipped MSE summed over heads. Adam with a KL-adaptive learning rate (desired KL 0.01),
+adapted before every mini-batch step as rsl_rl does (``lr_mean`` in the log is its mean
+over one update; ``lr`` its value at the end).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ class PPOConfig:
     lr: float = 1e-3
     desired_kl: float = 0.01
     init_std: float = 0.8
+    zero_action_init: bool = False  # last actor layer at zero: the first policy's mean is 0
     actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (768, 512, 128)
 
@@ -72,6 +75,9 @@ class ActorCritic(nn.Module):
         self.actor = mlp([obs_dim, *config.actor_hidden, action_dim])
         self.critic = mlp([critic_dim, *config.critic_hidden, num_heads])
         self.log_std = nn.Parameter(torch.full((action_dim,), float(np.log(config.init_std))))
+        if config.zero_action_init:  # a residual then starts as exactly the base controller
+            nn.init.zeros_(self.actor[-1].weight)
+            nn.init.zeros_(self.actor[-1].bias)
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
         return self.distribution_normalized(self.obs_norm(obs))
@@ -126,7 +132,7 @@ class PPO:
         n = batch["obs"].shape[0]
         adv = batch["advantages"].sum(dim=-1)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0}
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0, "lr_mean": 0.0}
         updates = 0
         for _ in range(c.epochs):
             order = torch.randperm(n)
@@ -170,6 +176,7 @@ class PPO:
                     ("value_loss", value_loss),
                     ("entropy", entropy),
                     ("kl", kl),
+                    ("lr_mean", torch.tensor(self.lr)),
                 ):
                     stats[key] += float(value.detach())
                 updates += 1

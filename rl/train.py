@@ -169,7 +169,7 @@ class Runner:
             "theta",
         ]
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
-        columns += ["policy_loss", "value_loss", "entropy", "kl"]
+        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean"]
         writer = csv.DictWriter(log, fieldnames=columns)
         board = SummaryWriter(str(self.out / "tensorboard"))  # same scalars as the CSV, by step
         if new_log:
@@ -202,7 +202,7 @@ class Runner:
                 "lr": stats["lr"],
                 "alpha": self.env.curricula.alpha,
                 "theta": self.env.curricula.theta,
-                **{k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl")},
+                **{k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean")},
             }
             mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
             row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
@@ -245,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
         motion=args.motion, num_envs=args.envs, max_steps=args.steps, minutes=args.minutes,
         steps_per_env=args.steps_per_env,
         residual=args.residual, dr=args.dr, seed=args.seed,
+        ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
     )  # fmt: skip
     out = args.resume or args.out
     runner = Runner(config, out)

@@ -213,3 +213,10 @@ def test_update_sees_the_policy_that_collected_the_batch(tmp_path):
     stats = runner.ppo.update(batch)
     assert stats["kl"] == pytest.approx(0.0, abs=1e-9)
     assert runner.model.obs_norm.count > 30  # the statistics did move
+
+
+def test_residual_policy_starts_as_the_base_controller():
+    from rl.ppo import ActorCritic, PPOConfig
+
+    model = ActorCritic(10, 12, 23, 3, PPOConfig(zero_action_init=True))
+    assert torch.count_nonzero(model.act_deterministic(torch.randn(5, 10))) == 0
