@@ -118,6 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     p_plot = sub.add_parser("plot", help="joint curves, contacts, CoM / ZMP track as a PNG")
     p_plot.add_argument("file")
     p_plot.add_argument("--out", required=True, type=Path)
+    p_zmp = sub.add_parser(
+        "zmp-filter", help="move a robot motion's CoM so its ZMP stays inside the stance support"
+    )
+    p_zmp.add_argument("src")
+    p_zmp.add_argument("--out", required=True, type=Path)
+    p_zmp.add_argument("--margin", type=float, default=0.02, help="support shrink [m]")
+    p_zmp.add_argument("--smooth", type=float, default=1e-4, help="weight of CoM acceleration")
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     args = parser.parse_args(argv)
@@ -137,6 +144,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {plot_motion(load_motion(args.file), args.out)}")
         elif args.command == "process":
             return _process(args)
+        elif args.command == "zmp-filter":
+            from motion.dynamics_filter import dynamics_filter
+
+            filtered, report = dynamics_filter(load_motion(args.src), margin=args.margin, smooth=args.smooth)
+            out = save_motion(filtered, args.out)
+            print(
+                f"wrote {out}: ZMP outside the support on {report.zmp_outside_before} -> "
+                f"{report.zmp_outside_after} frames; CoM moved {report.com_shift_mm_mean:.1f} mm mean, "
+                f"{report.com_shift_mm_max:.1f} mm max; IK residual {report.ik_residual_mm_mean:.1f} mm"
+            )
         elif args.command == "builtins":
             from motion.builtin import write_builtins
 

@@ -165,3 +165,40 @@ def test_hard_foot_lock_keeps_standing_feet_still():
     both = stance[1:] & stance[:-1]
     slide = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)
     assert slide[both].max() < 1e-4  # m per frame
+
+
+def test_zmp_filter_brings_a_swaying_stance_inside_the_support():
+    """Double stance with the upper body swaying 3 cm at 2 Hz: the cart-table ZMP swings
+    ~0.27 m out of the feet (c - z/g c'' with z w^2 / g ~ 11). The filter moves the CoM
+    (little: centimetres) so every frame's full ZMP is inside, feet unmoved."""
+    from dataclasses import replace
+
+    from motion.dynamics_filter import dynamics_filter
+    from motion.feasibility import check_feasibility
+    from motion.io import load_motion
+    from motion.retarget import RetargetConfig, Retargeter
+
+    base = load_motion("slow_squat").slice(0, 100)
+    retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0, hard_foot_lock=True))
+    points = retargeter.robot_points(base)
+    feet = {n for names in retargeter.FOOT_TARGETS for n in names}
+    sway = 0.03 * np.sin(2 * np.pi * 2.0 * np.arange(base.num_frames) * base.dt)
+    for name in points:
+        if name not in feet:
+            points[name][:, 0] += sway
+    stance = np.ones((base.num_frames, 2))
+    swaying = replace(retargeter.retarget(points, base.fps, stance=stance).motion, contact_mask=stance)
+    assert np.nanmax(check_feasibility(swaying).zmp_outside_m) > 0.2
+
+    filtered, report = dynamics_filter(swaying, margin=0.02)
+    assert report.zmp_outside_before > 50 and report.zmp_outside_after == 0
+    assert np.nanmax(check_feasibility(filtered).zmp_outside_m) < 0.0  # inside, by the margin
+    assert report.com_shift_mm_max < 40.0
+    robot = retargeter.robot
+    before = robot.body_positions(
+        swaying.root_pos, swaying.root_quat, swaying.dof_pos, robot.config.feet_bodies
+    )
+    after = robot.body_positions(
+        filtered.root_pos, filtered.root_quat, filtered.dof_pos, robot.config.feet_bodies
+    )
+    assert np.abs(after - before).max() < 2e-3
