@@ -135,16 +135,21 @@ def filtered_com(
 def dynamics_filter(
     motion: RobotMotion,
     stance: np.ndarray | None = None,
+    lock: np.ndarray | None = None,
     margin: float = 0.02,
     smooth: float = 1e-4,
     rounds: int = 3,
     robot: RobotModel | None = None,
 ) -> tuple[RobotMotion, DynamicsFilterReport]:
-    """The motion with its CoM moved onto the filtered path (see the module doc)."""
+    """The motion with its CoM moved onto the filtered path (see the module doc).
+
+    ``stance`` (T, 2) gives the support polygons (default: the contact mask); ``lock``
+    (T, 2) the frames whose feet the IK holds still (default: ``stance``)."""
     from motion.retarget import RetargetConfig, Retargeter
 
     robot = robot or default_robot()
     stance = (motion.contact_mask >= 0.5) if stance is None else (np.asarray(stance) >= 0.5)
+    lock = stance if lock is None else (np.asarray(lock) >= 0.5)
     before = check_feasibility(motion, robot).zmp_outside_m
     target_xy, com_ref = filtered_com(motion, stance, robot, margin, smooth)
     retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0, hard_foot_lock=True), robot)
@@ -157,7 +162,7 @@ def dynamics_filter(
             f: p if f in feet else p + np.concatenate([shift, np.zeros((len(p), 1))], axis=1)
             for f, p in points.items()
         }
-        result = retargeter.retarget(moved, motion.fps, name=motion.name, stance=stance.astype(float))
+        result = retargeter.retarget(moved, motion.fps, name=motion.name, stance=lock.astype(float))
         out = replace(result.motion, contact_mask=motion.contact_mask.copy(), meta=dict(motion.meta))
         achieved = com_path(out, robot)[:, :2]
         shift = shift + (target_xy - achieved)

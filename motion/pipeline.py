@@ -15,8 +15,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from motion.contact import pbhc_contact_mask
-from motion.correct import add_transitions, correct_height
+from motion.contact import pbhc_contact_mask, stance_mask
+from motion.correct import add_transitions, correct_height, sole_points
+from motion.dynamics_filter import dynamics_filter
 from motion.feasibility import check_feasibility
 from motion.filter import FilterConfig, stability_filter
 from motion.format import RobotMotion
@@ -36,10 +37,22 @@ class PipelineConfig:
     ema_alpha: float = 0.5
     transition_seconds: float = 0.5
     scale: float | None = None
-    # Standing feet held exactly where they landed (equality rows in the IK). Measured on the
-    # human library: inner-frame slide 0.04-1.6 -> 0.0-0.3 mm/frame, but the QP then fell
-    # on human_horse_stance_punch (ELR 1.0 -> 0.35), so it is off by default.
-    hard_foot_lock: bool = False
+    # Standing feet held exactly where they landed (equality rows in the IK), on the frames
+    # where the human foot is really still (lock_max_speed / lock_max_height below). With
+    # Eq. 2's permissive mask as the lock, a foot sliding into a wide stance was pinned at
+    # its first position and the QP fell on human_horse_stance_punch (ELR 1.0 -> 0.35);
+    # with the strict mask, ELR and E_mpbpe on the six human clips are unchanged within
+    # noise (3 seeds each) and the ZMP leaves the support on 0 frames of that clip instead
+    # of 4 (measured 2026-12-12).
+    hard_foot_lock: bool = True
+    # which human feet the lock holds: stricter than Eq. 2 (whose eps_vel lets a foot slide
+    # at up to 1.3 m/s): ankle speed below lock_max_speed [m/s], within lock_max_height [m]
+    # of its standing height
+    lock_max_speed: float = 0.25
+    lock_max_height: float = 0.03
+    # ZMP dynamics filter after the correction (motion.dynamics_filter), margin in metres
+    zmp_filter: bool = False
+    zmp_margin: float = 0.02
     lock_feet: bool = False  # hold stance feet still in the IK; off: on the human library it cut foot slide
     # little (0.6 -> 0.4 mm/frame) and made the QP fall on two more clips (measured 2026-12-12)
 
@@ -83,6 +96,11 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
     human_feet = np.stack([joints[names["left_ankle"]], joints[names["right_ankle"]]], axis=1)
     eps_here = config.eps_vel * (config.contact_fps / config.fps) ** 2
     human_stance = pbhc_contact_mask(human_feet, eps_here, config.eps_height + human_feet[..., 2].min())
+    if config.hard_foot_lock:
+        standing_height = human_feet[..., 2].min()
+        human_stance = human_stance * stance_mask(
+            human_feet, standing_height, config.fps, config.lock_max_speed, config.lock_max_height
+        )
     retargeter = Retargeter(
         RetargetConfig(skeleton=config.skeleton, scale=config.scale, hard_foot_lock=config.hard_foot_lock,
                        locked_foot_weight=1.0 if config.hard_foot_lock else RetargetConfig.locked_foot_weight)
@@ -117,6 +135,20 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
         "ema_alpha": config.ema_alpha,
     }
     motion = add_transitions(motion, config.transition_seconds)
+    if config.zmp_filter:
+        robot = default_robot()
+        ankles = robot.body_positions(
+            motion.root_pos, motion.root_quat, motion.dof_pos, robot.config.feet_bodies
+        )
+        depth = -float(sole_points(robot)[robot.config.feet_bodies[0]][:, 2].mean())
+        still = stance_mask(ankles, depth, motion.fps, config.lock_max_speed, config.lock_max_height)
+        motion, zmp = dynamics_filter(
+            motion,
+            stance=motion.contact_mask,
+            lock=still * (motion.contact_mask >= 0.5),
+            margin=config.zmp_margin,
+        )
+        report["zmp_filter"] = zmp.as_dict()
     motion = replace(motion, meta={**motion.meta, "source": human.name, "filter_accepted": verdict.accepted})
     motion.validate(human.name)
     report["feasibility"] = check_feasibility(motion).summary()
