@@ -39,6 +39,7 @@ class TrainConfig:
     save_every: int = 20
     residual: bool = False
     dr: bool = False
+    pushes: bool = False  # with dr: PBHC's random pushes (0.1 m/s every 5-10 s)
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
@@ -56,7 +57,7 @@ class Runner:
             EnvConfig(
                 num_envs=config.num_envs,
                 residual=config.residual,
-                domain_randomization=DomainRandomization() if config.dr else None,
+                domain_randomization=DomainRandomization(pushes=config.pushes) if config.dr else None,
                 seed=config.seed,
             ),
         )
@@ -235,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--dr", action="store_true", help="domain randomisation (resampled at every episode start)"
     )
+    parser.add_argument(
+        "--pushes", action="store_true", help="with --dr: random pushes of 0.1 m/s every 5-10 s"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)
@@ -244,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     config = TrainConfig(
         motion=args.motion, num_envs=args.envs, max_steps=args.steps, minutes=args.minutes,
         steps_per_env=args.steps_per_env,
-        residual=args.residual, dr=args.dr, seed=args.seed,
+        residual=args.residual, dr=args.dr, pushes=args.pushes, seed=args.seed,
         ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
     )  # fmt: skip
     out = args.resume or args.out
