@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     p_import.add_argument("src")
     p_import.add_argument("--out", required=True, type=Path, help="output .npz (or .csv / .pkl)")
     p_import.add_argument("--fps", type=float, help="resample to this rate")
+    p_import.add_argument("--frames", help="keep frames START:STOP (after resampling), e.g. 0:140")
     p_info = sub.add_parser("info", help="summary and validation of a motion file or built-in name")
     p_info.add_argument("file")
     p_proc = sub.add_parser(
@@ -134,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
             motion = load_motion(args.src)
             if args.fps:
                 motion = motion.resample(args.fps)
+            if args.frames:
+                start, _, stop = args.frames.partition(":")
+                motion = motion.slice(int(start or 0), int(stop) if stop else motion.num_frames)
             out = save_motion(motion, args.out)
             print(f"wrote {out}: {motion.num_frames} frames @ {motion.fps:g} fps")
         elif args.command == "info":

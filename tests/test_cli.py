@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from benchmarks.cli import main
@@ -29,6 +30,13 @@ def test_motion_import_and_info(shared_data, tmp_path, capsys):
     assert main(["motion", "info", str(out)]) == 0
     text = capsys.readouterr().out
     assert "210 frames @ 30 fps" in text and "valid: yes" in text
+    prefix = tmp_path / "prefix.npz"
+    assert (
+        main(["motion", "import", str(out), "--fps", "50", "--frames", "10:140", "--out", str(prefix)]) == 0
+    )
+    cut, full = RobotMotion.load(prefix), motion.resample(50.0)
+    assert cut.num_frames == 130 and cut.fps == 50.0
+    np.testing.assert_allclose(cut.dof_pos, full.dof_pos[10:140])
 
 
 def test_motion_info_reports_invalid_file(tmp_path, capsys):
