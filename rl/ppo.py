@@ -86,8 +86,9 @@ class ActorCritic(nn.Module):
         return self.value_normalized(self.critic_norm(critic_obs))
 
     # The update works on observations normalised at collection time: re-normalising them
-    # with the since-updated statistics would shift the old policy by itself (a KL of ~0.015
-    # per update, measured, that pinned the adaptive learning rate at its floor).
+    # with the since-updated statistics shifts the old policy by itself (a KL of 0.05 on a
+    # 32-sample batch before any gradient step, measured), which the KL-adaptive learning
+    # rate then reacts to as if the policy had moved.
     def distribution_normalized(self, obs: torch.Tensor) -> torch.distributions.Normal:
         return torch.distributions.Normal(self.actor(obs), self.log_std.exp())
 

@@ -202,8 +202,7 @@ def test_air_time_stumble_and_collision_terms_on_a_known_case():
 def test_update_sees_the_policy_that_collected_the_batch(tmp_path):
     """The KL the adaptive learning rate reacts to must be the policy's own change: with a
     learning rate of 0 it is exactly 0, although the observation statistics moved during
-    the rollout (before storing normalised observations it measured ~0.015, which held the
-    learning rate at its floor)."""
+    the rollout (before storing normalised observations it measured 0.05 here)."""
     from rl.train import Runner, TrainConfig
 
     runner = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=16), tmp_path)
