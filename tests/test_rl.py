@@ -153,17 +153,33 @@ def test_onnx_export_runs_as_a_controller(tmp_path):
     np.testing.assert_allclose(a.achieved.dof_pos, b.achieved.dof_pos, atol=1e-4)  # same policy, two runtimes
 
 
-@pytest.mark.parametrize("name", ["pbhc_horse_stance", "residual_horse_stance"])
-def test_committed_policies_load_and_act(name):
+COMMITTED = {  # results/rl run -> the motion it was trained on
+    "pbhc_horse_stance": "pbhc_motions/Horse-stance_pose.pkl",
+    "residual_horse_stance": "pbhc_motions/Horse-stance_pose.pkl",
+    "pbhc_human_squat": "human_squat",
+    "residual_human_squat": "human_squat",
+}
+
+
+@pytest.mark.parametrize("name", sorted(COMMITTED))
+def test_committed_policies_keep_the_robot_up_on_their_motion(name, request):
+    """Each committed checkpoint loads with weights_only and holds the G1 up through the
+    first 2 s of the motion it was trained on (PD replay falls before 2 s on both motions)."""
     from pathlib import Path
 
     from benchmarks.track import track
     from motion.io import load_motion
 
     ckpt = Path(__file__).resolve().parents[1] / "results" / "rl" / name / "model.pt"
+    if not ckpt.exists():
+        pytest.skip(f"{ckpt} not committed")
+    source = COMMITTED[name]
+    if source.endswith(".pkl"):
+        source = str(request.getfixturevalue("shared_data") / source)
+    motion = load_motion(source).resample(50.0).slice(0, 100)
     kind = "residual" if name.startswith("residual") else "rl"
-    result = track(load_motion("slow_squat").slice(0, 20), f"{kind}:{ckpt}", seeds=1)
-    assert result["rollouts"][0]["frames"] > 1
+    result = track(motion, f"{kind}:{ckpt}", seeds=1)
+    assert result["rollouts"][0]["elr"] == 1.0
 
 
 def test_air_time_stumble_and_collision_terms_on_a_known_case():
