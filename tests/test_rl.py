@@ -82,6 +82,13 @@ def test_train_resume_and_track(tmp_path):
     assert runner.total_steps == 32 and runner.iteration == 2
     rows = list(csv.DictReader((out / "progress.csv").open()))
     assert len(rows) == 2 and "sigma/body_pos_upper" in rows[0]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    board = EventAccumulator(str(out / "tensorboard"))
+    board.Reload()
+    tags = board.Tags()["scalars"]
+    assert {"alpha", "theta", "steps_per_s", "lr", "sigma/feet_pos", "reward/stumble"} <= set(tags)
+    assert [e.step for e in board.Scalars("alpha")] == [16, 32]  # logged by environment step
     saved = torch.load(out / "model.pt", weights_only=True)
     # resume: counters, optimiser state and sigma continue
     again = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=64), out)
