@@ -21,6 +21,19 @@ QUAT_NORM_TOL = 1e-3
 JOINT_LIMIT_TOL = 1e-3  # rad; retargeted data often sits on a limit up to rounding
 
 
+def read_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, never unpickling: a missing file raises
+    FileNotFoundError, anything else unreadable (zip errors, pickled object arrays) a
+    MotionValidationError naming the file and ``what`` it should have been."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 -- zip/format errors, pickled object arrays
+        raise MotionValidationError(f"{path}: not a readable {what} .npz ({exc})") from exc
+
+
 class MotionValidationError(ValueError):
     """A motion file or array that breaks the RobotMotion contract."""
 
@@ -132,13 +145,7 @@ class RobotMotion:
     @classmethod
     def load(cls, path: str | Path) -> RobotMotion:
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                arrays = {k: f[k] for k in f.files}
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # zip/format errors, pickled object arrays
-            raise MotionValidationError(f"{path}: not a readable RobotMotion .npz ({exc})") from exc
+        arrays = read_npz(path, "RobotMotion")
         required = ("fps", "root_pos", "root_quat", "dof_pos", "contact_mask")
         for key in required:
             if key not in arrays:

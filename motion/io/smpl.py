@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.format import MotionValidationError
+from motion.format import MotionValidationError, read_npz
 from motion.human import HumanMotion
 
 SMPL_JOINTS = (
@@ -68,11 +68,7 @@ def load_model_struct(path: Path, trust_pickle: bool = False):
 
         with path.open("rb") as f:
             return Struct(**pickle.load(f, encoding="latin1"))
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except ValueError as exc:
-        raise MotionValidationError(f"{path}: not a plain-array SMPL .npz ({exc})") from exc
+    arrays = read_npz(path, "plain-array SMPL model")
     missing = [k for k in MODEL_KEYS if k not in arrays]
     if missing:
         raise MotionValidationError(f"{path}: SMPL model lacks {missing}")
@@ -83,13 +79,7 @@ def read_smpl_motion(
     path: str | Path, model: str | Path | None = None, gender: str | None = None, trust_pickle: bool = False
 ) -> HumanMotion:
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # noqa: BLE001 -- zip or pickled content
-        raise MotionValidationError(f"{path}: not a readable SMPL/AMASS .npz ({exc})") from exc
+    arrays = read_npz(path, "SMPL/AMASS")
     for key in ("poses", "trans"):
         if key not in arrays:
             raise MotionValidationError(

@@ -1,0 +1,133 @@
+"""``python -m benchmarks.qp_probe MOTION [--set KEY=VALUE ...] [--seeds N] [--trace A:B]``.
+
+The QP controller on one motion with ``QPConfig`` fields overridden: ELR, E_mpbpe and the
+controller's counters per seed (initial joint noise 0.02 rad). ``--trace A:B`` also prints,
+for seed 0 and every third control step in [A, B), what decides a fall: the reference's
+contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
+foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
+(from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
+the CoM to the left foot alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import mujoco
+import numpy as np
+
+
+def _parse_overrides(items: list[str]) -> dict:
+    from wbc.controller import QPConfig
+
+    fields = {f.name: f.type for f in dataclasses.fields(QPConfig)}
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"unknown QPConfig field {key!r}; known: {', '.join(sorted(fields))}")
+        out[key] = {"bool": lambda v: v.lower() in ("1", "true", "yes"), "str": str}.get(fields[key], float)(
+            value
+        )
+    return out
+
+
+def _trace(motion, config, start: int, stop: int) -> None:
+    from motion import support
+    from motion.correct import sole_points
+    from motion.feasibility import check_feasibility
+    from motion.robot import default_robot
+    from sim.world import World
+    from wbc.controller import QPController
+
+    world = World()
+    ref = motion.resample(world.control_hz)
+    robot = default_robot()
+    feet = robot.config.feet_bodies
+    ref_feet = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos, feet)
+    feasibility = check_feasibility(ref)
+    corners = sole_points(robot)
+    state = world.reset(
+        ref.root_pos[0],
+        ref.root_quat[0],
+        ref.dof_pos[0],
+        ref.root_lin_vel[0],
+        ref.root_ang_vel[0],
+        ref.dof_vel[0],
+    )
+    controller = QPController(config)
+    controller.reset(ref, state)
+    wrench = np.zeros(6)
+    print(
+        f"{'frame':>5} {'mask':>9} {'ref ZMP':>8} {'ref tau':>8} {'foot err L/R mm':>16} {'load L/R N':>12}"
+        f" {'CoM':>6} {'CoP':>6} {'CoM-L':>6}  (mm to support, <0 inside)  events"
+    )
+    previous = dict(controller.stats)
+    for k in range(min(stop, ref.num_frames - 1)):
+        state = world.step(controller.act(state, k * world.control_dt))
+        events = {
+            key: v - previous.get(key, 0)
+            for key, v in controller.stats.items()
+            if key != "steps" and v != previous.get(key, 0)
+        }
+        previous = dict(controller.stats)
+        fell = world.has_fallen(state)
+        if (k >= start and (k - start) % 3 == 0) or fell:
+            d = world.data
+            cop, load = np.zeros(2), 0.0
+            for i in range(d.ncon):
+                mujoco.mj_contactForce(world.model, d, i, wrench)
+                cop += wrench[0] * d.contact[i].pos[:2]
+                load += wrench[0]
+            cop /= max(load, 1e-9)
+            soles = []
+            for body in feet:
+                b = world.model.body(body).id
+                soles.append((corners[body] @ d.xmat[b].reshape(3, 3).T + d.xpos[b])[:, :2])
+            both = support.convex_hull(np.vstack(soles))
+            mujoco.mj_comPos(world.model, d)
+            com = d.subtree_com[1][:2]  # body 1: the pelvis, root of the whole robot
+            foot_err = [
+                1000 * np.linalg.norm(d.xpos[world.model.body(b).id][:2] - ref_feet[k, j, :2])
+                for j, b in enumerate(feet)
+            ]
+            print(
+                f"{k:5d} {ref.contact_mask[k]!s:>9} {1000 * feasibility.zmp_outside_m[k]:8.0f}"
+                f" {feasibility.torque_ratio[k].max():8.2f} {foot_err[0]:8.0f}{foot_err[1]:8.0f}"
+                f" {state.foot_force[0]:6.0f}{state.foot_force[1]:6.0f}"
+                f" {1000 * support.signed_distance(com, both):6.0f} {1000 * support.signed_distance(cop, both):6.0f}"
+                f" {1000 * support.signed_distance(com, support.convex_hull(soles[0])):6.0f}  {events or ''}"
+            )
+        if fell:
+            print(f"fell at frame {k}")
+            break
+
+
+def main(argv: list[str] | None = None) -> int:
+    from motion.io import load_motion
+    from motion.metrics import tracking_metrics
+    from sim.rollout import rollout
+    from wbc.controller import QPConfig, QPController
+
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.qp_probe", description=__doc__)
+    parser.add_argument("motion")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="QPConfig overrides")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--trace", help="START:STOP control steps to trace (seed 0, no noise)")
+    args = parser.parse_args(argv)
+    motion = load_motion(args.motion)
+    config = QPConfig(**_parse_overrides(args.set))
+    for seed in range(args.seeds):
+        traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
+        error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
+        print(f"seed {seed}: ELR {traj.elr:.2f}  E_mpbpe {error:.1f} mm  {traj.stats}")
+    if args.trace:
+        start, _, stop = args.trace.partition(":")
+        _trace(motion, config, int(start), int(stop))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
