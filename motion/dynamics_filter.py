@@ -86,14 +86,17 @@ def filtered_com(
     robot: RobotModel,
     margin: float = 0.02,
     smooth: float = 1e-4,
+    zmp_full: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The horizontal CoM path (T, 2) closest to the reference whose ZMP stays inside the
-    shrunk support, and the reference CoM (T, 3)."""
+    shrunk support, and the reference CoM (T, 3). ``zmp_full``: the reference's
+    ``check_feasibility(...).zmp``, when the caller has it already."""
     import osqp
 
     n, dt = motion.num_frames, motion.dt
     com = com_path(motion, robot)
-    zmp_full = check_feasibility(motion, robot).zmp  # nan where there is no stance
+    if zmp_full is None:
+        zmp_full = check_feasibility(motion, robot).zmp  # nan where there is no stance
     z_acc = np.gradient(np.gradient(com[:, 2], dt), dt) if n > 2 else np.zeros(n)
     k = com[:, 2] / np.maximum(GRAVITY + z_acc, 0.1 * GRAVITY) / dt**2
     # second difference D (n, n), one-sided rows at the ends set to zero
@@ -150,8 +153,8 @@ def dynamics_filter(
     robot = robot or default_robot()
     stance = (motion.contact_mask >= 0.5) if stance is None else (np.asarray(stance) >= 0.5)
     lock = stance if lock is None else (np.asarray(lock) >= 0.5)
-    before = check_feasibility(motion, robot).zmp_outside_m
-    target_xy, com_ref = filtered_com(motion, stance, robot, margin, smooth)
+    before = check_feasibility(motion, robot)
+    target_xy, com_ref = filtered_com(motion, stance, robot, margin, smooth, zmp_full=before.zmp)
     retargeter = Retargeter(RetargetConfig(skeleton=None, scale=1.0, hard_foot_lock=True), robot)
     points = retargeter.robot_points(motion)
     feet = {name for names in retargeter.FOOT_TARGETS for name in names}
@@ -166,11 +169,11 @@ def dynamics_filter(
         out = replace(result.motion, contact_mask=motion.contact_mask.copy(), meta=dict(motion.meta))
         achieved = com_path(out, robot)[:, :2]
         shift = shift + (target_xy - achieved)
-    error = np.linalg.norm(com_path(out, robot)[:, :2] - target_xy, axis=1)
+    error = np.linalg.norm(achieved - target_xy, axis=1) if result is not None else np.zeros(len(target_xy))
     after = check_feasibility(out, robot).zmp_outside_m
     moved_by = np.linalg.norm(target_xy - com_ref[:, :2], axis=1)
     report = DynamicsFilterReport(
-        zmp_outside_before=int(np.nansum(before > margin)),
+        zmp_outside_before=int(np.nansum(before.zmp_outside_m > margin)),
         zmp_outside_after=int(np.nansum(after > margin)),
         com_shift_mm_mean=float(1000 * moved_by.mean()),
         com_shift_mm_max=float(1000 * moved_by.max()),
