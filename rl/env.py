@@ -67,6 +67,7 @@ class EnvConfig:
     domain_randomization: DomainRandomization | None = None
     resample_dr: bool = True  # draw new physical parameters at every episode start
     sigma_fixed: bool = False
+    body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES: PBHC's world frame, or root-relative
     seed: int = 0
     extra: dict = field(default_factory=dict)
 
@@ -277,7 +278,7 @@ class TrackingEnv:
         time_out = self.frame >= self.T - 1
         terminated = (s["fell"] | far) & ~time_out
         s["terminated"] = terminated
-        errors = R.tracking_errors(s, self.upper, self.lower, self.feet)
+        errors = R.tracking_errors(s, self.upper, self.lower, self.feet, self.config.body_pos_frame)
         raw_penalties = R.penalties(s, self.limits)
         rewards = R.reward_vector(errors, raw_penalties, self.sigma, self.curricula.alpha, self.dt)
         self.sigma.update({name: float(e.mean()) for name, e in errors.items()})  # online, every step

@@ -93,13 +93,30 @@ class Curricula:
         self.alpha, self.theta = float(state["alpha"]), float(state["theta"])
 
 
+BODY_POS_FRAMES = ("world", "root")
+
+
 def tracking_errors(
-    s: dict[str, np.ndarray], upper: np.ndarray, lower: np.ndarray, feet: np.ndarray
+    s: dict[str, np.ndarray],
+    upper: np.ndarray,
+    lower: np.ndarray,
+    feet: np.ndarray,
+    body_pos_frame: str = "world",
 ) -> dict[str, np.ndarray]:
     """Per-env errors (N,) of every tracking term from the step's arrays ``s``:
     body_pos/ref_body_pos (N, B, 3), body_rot_angle (N, B), body_vel/ref_body_vel (N, B, 3),
-    body_ang_vel/ref_body_ang_vel (N, B, 3), dof_pos/ref_dof_pos, dof_vel/ref_dof_vel (N, J)."""
-    dist2 = np.sum((s["body_pos"] - s["ref_body_pos"]) ** 2, axis=-1)
+    body_ang_vel/ref_body_ang_vel (N, B, 3), dof_pos/ref_dof_pos, dof_vel/ref_dof_vel (N, J).
+
+    ``body_pos_frame`` "world" is PBHC's (world positions); "root" compares positions
+    relative to each motion's own root body (index 0), as E_mpbpe does, so a drift of the
+    whole body costs nothing in the three position terms.
+    """
+    error = s["body_pos"] - s["ref_body_pos"]
+    if body_pos_frame == "root":
+        error = error - error[:, :1]
+    elif body_pos_frame != "world":
+        raise ValueError(f"body_pos_frame must be one of {BODY_POS_FRAMES}, not {body_pos_frame!r}")
+    dist2 = np.sum(error**2, axis=-1)
     return {
         "body_pos_upper": dist2[:, upper].mean(axis=1),
         "body_pos_lower": dist2[:, lower].mean(axis=1),

@@ -40,6 +40,7 @@ class TrainConfig:
     residual: bool = False
     dr: bool = False
     pushes: bool = False  # with dr: PBHC's random pushes (0.1 m/s every 5-10 s)
+    body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
@@ -58,6 +59,7 @@ class Runner:
                 num_envs=config.num_envs,
                 residual=config.residual,
                 domain_randomization=DomainRandomization(pushes=config.pushes) if config.dr else None,
+                body_pos_frame=config.body_pos_frame,
                 seed=config.seed,
             ),
         )
@@ -239,6 +241,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--pushes", action="store_true", help="with --dr: random pushes of 0.1 m/s every 5-10 s"
     )
+    parser.add_argument(
+        "--body-frame",
+        choices=R.BODY_POS_FRAMES,
+        default="world",
+        help="frame of the body-position rewards: PBHC's world frame, or relative to the root (as E_mpbpe)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)
@@ -249,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         motion=args.motion, num_envs=args.envs, max_steps=args.steps, minutes=args.minutes,
         steps_per_env=args.steps_per_env,
         residual=args.residual, dr=args.dr, pushes=args.pushes, seed=args.seed,
+        body_pos_frame=args.body_frame,
         ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
     )  # fmt: skip
     out = args.resume or args.out

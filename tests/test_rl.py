@@ -242,3 +242,40 @@ def test_residual_policy_starts_as_the_base_controller():
 
     model = ActorCritic(10, 12, 23, 3, PPOConfig(zero_action_init=True))
     assert torch.count_nonzero(model.act_deterministic(torch.randn(5, 10))) == 0
+
+
+def test_root_frame_body_rewards_ignore_a_whole_body_shift():
+    """A robot that tracks the pose exactly but stands 10 cm to the side: the world-frame
+    position errors are 0.01 m^2 per body, the root-relative ones zero; a bent arm counts
+    in both."""
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=(1, 24, 3))
+    upper = np.zeros(24, dtype=bool)
+    upper[15:] = True
+    feet = np.zeros(24, dtype=bool)
+    feet[[6, 12]] = True
+    s = {
+        "ref_body_pos": ref,
+        "body_pos": ref + [0.1, 0.0, 0.0],
+        "body_rot_angle": np.zeros((1, 24)),
+        "body_vel": np.zeros((1, 24, 3)),
+        "ref_body_vel": np.zeros((1, 24, 3)),
+        "body_ang_vel": np.zeros((1, 24, 3)),
+        "ref_body_ang_vel": np.zeros((1, 24, 3)),
+        "dof_pos": np.zeros((1, 23)),
+        "ref_dof_pos": np.zeros((1, 23)),
+        "dof_vel": np.zeros((1, 23)),
+        "ref_dof_vel": np.zeros((1, 23)),
+    }
+    world = R.tracking_errors(s, upper, ~upper, feet, "world")
+    root = R.tracking_errors(s, upper, ~upper, feet, "root")
+    for name in ("body_pos_upper", "body_pos_lower", "feet_pos"):
+        assert world[name][0] == pytest.approx(0.01)
+        assert root[name][0] == pytest.approx(0.0, abs=1e-15)
+    s["body_pos"] = s["body_pos"].copy()
+    s["body_pos"][0, 20] += [0.0, 0.0, 0.2]  # one upper-body point 20 cm off its pose
+    root = R.tracking_errors(s, upper, ~upper, feet, "root")
+    assert root["body_pos_upper"][0] == pytest.approx(0.04 / 9)
+    assert root["body_pos_lower"][0] == pytest.approx(0.0, abs=1e-15)
+    with pytest.raises(ValueError, match="body_pos_frame"):
+        R.tracking_errors(s, upper, ~upper, feet, "pelvis")
