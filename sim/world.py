@@ -144,6 +144,7 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
         )
 
     world_body = spec.worldbody
+    _add_readout_sensors(spec, config)
     world_body.add_geom(
         name="floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
@@ -167,6 +168,83 @@ def build_spec(config: RobotConfig, world: WorldConfig) -> mujoco.MjSpec:
         act.forcelimited = True
         act.forcerange = [-effort[i], effort[i]]
     return spec
+
+
+def _add_readout_sensors(spec: mujoco.MjSpec, config: RobotConfig) -> None:
+    """Sensors that put everything a batched read-out needs into ``sensordata``: the pose of
+    every metric body (body frame, as ``xpos``/``xquat``) and its world-frame linear and
+    angular velocity, each foot's net floor force
+    (world frame, MuJoCo's sign: the force the foot exerts on the floor) and its contact
+    count, the floor's total contact count, and the actuator forces. The contact sensors
+    name the floor geom, which is added after them in the spec."""
+    per_body = {
+        "pos": mujoco.mjtSensor.mjSENS_FRAMEPOS,
+        "quat": mujoco.mjtSensor.mjSENS_FRAMEQUAT,
+        "linvel": mujoco.mjtSensor.mjSENS_FRAMELINVEL,
+        "angvel": mujoco.mjtSensor.mjSENS_FRAMEANGVEL,
+    }
+    for suffix, kind in per_body.items():  # one contiguous block per quantity
+        for body in config.metric_bodies:
+            spec.add_sensor(
+                name=f"{body}_{suffix}", type=kind, objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=body
+            )
+    found, force, netforce = 1, 2, 3  # MuJoCo's contact-sensor data bits and reduce mode
+    for body in config.feet_bodies:
+        sensor = spec.add_sensor(
+            name=f"{body}_floor",
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_BODY,
+            objname=body,
+            reftype=mujoco.mjtObj.mjOBJ_GEOM,
+            refname="floor",
+        )
+        sensor.intprm[:3] = [found | force, netforce, 1]
+    sensor = spec.add_sensor(
+        name="floor_contacts",
+        type=mujoco.mjtSensor.mjSENS_CONTACT,
+        objtype=mujoco.mjtObj.mjOBJ_GEOM,
+        objname="floor",
+    )
+    sensor.intprm[:3] = [found, 0, 1]
+    for name in config.joint_names:
+        spec.add_sensor(
+            name=f"{name}_torque",
+            type=mujoco.mjtSensor.mjSENS_ACTUATORFRC,
+            objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+            objname=name,
+        )
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    """Slices of ``sensordata`` (see ``_add_readout_sensors``); B metric bodies, J joints."""
+
+    foot_touch: np.ndarray  # (2,) addresses of the touch sensors
+    body_pos: slice  # B x 3
+    body_quat: slice  # B x 4, wxyz
+    body_lin_vel: slice  # B x 3, world frame
+    body_ang_vel: slice  # B x 3, world frame
+    foot_floor: slice  # 2 x (contact count, fx, fy, fz)
+    floor_contacts: int
+    torque: slice  # J
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, config: RobotConfig) -> SensorLayout:
+        def span(first: str, last: str) -> slice:
+            a, b = model.sensor(first), model.sensor(last)
+            return slice(int(a.adr[0]), int(b.adr[0] + b.dim[0]))
+
+        bodies, feet, joints = config.metric_bodies, config.feet_bodies, config.joint_names
+        return cls(
+            foot_touch=np.array([model.sensor(f"{b}_touch").adr[0] for b in feet]),
+            body_pos=span(f"{bodies[0]}_pos", f"{bodies[-1]}_pos"),
+            body_quat=span(f"{bodies[0]}_quat", f"{bodies[-1]}_quat"),
+            body_lin_vel=span(f"{bodies[0]}_linvel", f"{bodies[-1]}_linvel"),
+            body_ang_vel=span(f"{bodies[0]}_angvel", f"{bodies[-1]}_angvel"),
+            foot_floor=span(f"{feet[0]}_floor", f"{feet[-1]}_floor"),
+            floor_contacts=int(model.sensor("floor_contacts").adr[0]),
+            torque=span(f"{joints[0]}_torque", f"{joints[-1]}_torque"),
+        )
 
 
 class World:
@@ -205,22 +283,18 @@ class World:
         self.qpos_idx = np.array([j.qposadr[0] for j in joints])
         self.dof_idx = np.array([j.dofadr[0] for j in joints])
         self.actuator_idx = np.array([self.model.actuator(n).id for n in self.config.joint_names])
+        self._dof_write, self._act_write = _as_slice(self.dof_idx), _as_slice(self.actuator_idx)  # hot writes
         self.pelvis_id = self.model.body(self.config.root_body).id
         self.torso_id = self.model.body(self.config.torso_body).id
         self.body_ids = {name: self.model.body(name).id for name in self.config.metric_bodies}
         self.floor_geom = self.model.geom("floor").id
         self.foot_body_ids = np.array([self.model.body(b).id for b in self.config.feet_bodies])
-        self.foot_sensor_adr = np.array(
-            [self.model.sensor(f"{b}_touch").adr[0] for b in self.config.feet_bodies]
-        )
+        self.sensors = SensorLayout.of(self.model, self.config)
+        self.foot_sensor_adr = self.sensors.foot_touch
         self.effort_limit = self.config.effort_limit
         self.last_torque = np.zeros(self.config.num_dof)
-        self._previous: Command | None = None
-        # geom -> foot index (0 left, 1 right), -1 for any other body's geom
-        self.geom_foot = np.full(self.model.ngeom, -1)
-        for k, body in enumerate(self.foot_body_ids):
-            self.geom_foot[self.model.geom_bodyid == body] = k
-        self._wrench = np.zeros(6)
+        self._loaded = False  # a command is loaded in the actuators (none right after reset)
+        self._position_gains: tuple[np.ndarray, np.ndarray] | None = None  # loaded by step_position
         self.set_physical(world_config)
 
     def set_physical(self, world_config: WorldConfig) -> None:
@@ -245,6 +319,7 @@ class World:
         mujoco.mj_setConst(m, self.data)
         self.world_config = world_config
         self.kp_scale, self.kd_scale = world_config.kp_scale, world_config.kd_scale
+        self._position_gains = None
         self.rng = np.random.default_rng(world_config.seed)
 
     @property
@@ -266,7 +341,7 @@ class World:
     ) -> State:
         """Place the robot; velocities are world-frame (angular converted to MuJoCo's local)."""
         mujoco.mj_resetData(self.model, self.data)
-        self._previous = None
+        self._loaded = False
         d = self.data
         d.qpos[:3] = root_pos
         d.qpos[3:7] = np.asarray(root_quat) / np.linalg.norm(root_quat)
@@ -303,6 +378,29 @@ class World:
         self.model.actuator_biasprm[act, 1] = -kp
         self.model.actuator_biasprm[act, 2] = -kd
         self.data.ctrl[act] = command.q
+        self._position_gains = None
+
+    def step_position(self, q_target: np.ndarray) -> None:
+        """``step(Command.position(q_target, config kp, config kd))`` without building a
+        ``Command`` or a ``State``: the gains are loaded once and only the targets change.
+        Read the result from ``data`` (or through ``sim.batch.WorldBatch``)."""
+        wc, d = self.world_config, self.data
+        if wc.torque_perturbation:
+            self._perturb_torques()
+        delay = min(wc.control_delay, self.substeps) if self._loaded else 0
+        self._substeps(delay)  # the previous command is still loaded: it holds meanwhile
+        if self._position_gains is None:
+            cfg, act = self.config, self.actuator_idx
+            kp, kd = cfg.kp * self.kp_scale, cfg.kd * self.kd_scale
+            self.model.actuator_gainprm[act, 0] = kp
+            self.model.actuator_biasprm[act, 0] = 0.0
+            self.model.actuator_biasprm[act, 1] = -kp
+            self.model.actuator_biasprm[act, 2] = -kd
+            self._position_gains = (kp, kd)
+        d.ctrl[self._act_write] = q_target
+        self._substeps(self.substeps - delay)
+        self._loaded = True
+        self.last_torque = d.sensordata[self.sensors.torque].copy()
 
     def step(self, command: Command) -> State:
         """Advance one control period; the PD torque is recomputed at every physics substep.
@@ -313,17 +411,18 @@ class World:
         """
         wc, d = self.world_config, self.data
         if wc.torque_perturbation:
-            f = wc.torque_perturbation * self.effort_limit
-            d.qfrc_applied[self.dof_idx] = self.rng.uniform(-f, f)
-        delay = min(wc.control_delay, self.substeps) if self._previous is not None else 0
-        if delay:
-            self.apply(self._previous)
-            self._substeps(delay)
+            self._perturb_torques()
+        delay = min(wc.control_delay, self.substeps) if self._loaded else 0
+        self._substeps(delay)  # the previous command is still loaded: it holds meanwhile
         self.apply(command)
         self._substeps(self.substeps - delay)
-        self._previous = command
+        self._loaded = True
         self.last_torque = d.actuator_force[self.actuator_idx].copy()
         return self.state()
+
+    def _perturb_torques(self) -> None:
+        f = self.world_config.torque_perturbation * self.effort_limit
+        self.data.qfrc_applied[self._dof_write] = f * (2.0 * self.rng.random(len(f)) - 1.0)  # U(-f, f)
 
     def _substeps(self, count: int) -> None:
         if count <= 0:
@@ -353,20 +452,10 @@ class World:
         return force > 0.0, force
 
     def floor_contact_forces(self) -> tuple[np.ndarray, int]:
-        """World-frame floor contact force summed per foot (2, 3) [N], and how many contacts
+        """World-frame floor contact force on each foot (2, 3) [N], and how many contacts
         the floor makes with any other body (knees, hands, pelvis: undesired collisions)."""
-        m, d = self.model, self.data
-        feet, others = np.zeros((2, 3)), 0
-        for i in range(d.ncon):
-            contact = d.contact[i]
-            geom = contact.geom2 if contact.geom1 == self.floor_geom else contact.geom1
-            foot = self.geom_foot[geom]
-            if foot < 0:
-                others += 1
-                continue
-            mujoco.mj_contactForce(m, d, i, self._wrench)
-            feet[foot] += self._wrench[:3] @ contact.frame.reshape(3, 3)
-        return feet, others
+        feet, others = floor_contacts_from_sensors(self.data.sensordata[None], self.sensors)
+        return feet[0], int(others[0])
 
     def state(self) -> State:
         d = self.data
@@ -398,3 +487,20 @@ class World:
             or abs(g[1]) > self.config.fall_gravity_xy
             or state.root_pos[2] < self.config.fall_min_pelvis_height
         )
+
+
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as the equivalent slice (a cheaper write target)."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
+def floor_contacts_from_sensors(
+    sensordata: np.ndarray, layout: SensorLayout
+) -> tuple[np.ndarray, np.ndarray]:
+    """From sensordata rows (N, nsensordata): the floor force on each foot (N, 2, 3), world
+    frame, and the number of floor contacts of other bodies (N,)."""
+    feet = sensordata[:, layout.foot_floor].reshape(len(sensordata), 2, 4)
+    others = sensordata[:, layout.floor_contacts] - feet[:, :, 0].sum(axis=1)
+    return -feet[:, :, 1:], np.rint(others).astype(int)

@@ -173,3 +173,70 @@ def test_torque_perturbation_is_bounded_and_redrawn():
     assert np.all(np.abs(draws) <= 0.05 * config.effort_limit + 1e-12)
     assert np.abs(draws).max() > 0.02 * config.effort_limit.min()
     assert not np.allclose(draws[0], draws[1])
+
+
+def _contact_loop(world: World) -> tuple[np.ndarray, int]:
+    """The floor read-out computed contact by contact with mj_contactForce (the reference)."""
+    m, d = world.model, world.data
+    floor = m.geom("floor").id
+    feet, others, wrench = np.zeros((2, 3)), 0, np.zeros(6)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        geom = c.geom2 if c.geom1 == floor else c.geom1
+        body = m.geom_bodyid[geom]
+        if body not in world.foot_body_ids:
+            others += 1
+            continue
+        mujoco.mj_contactForce(m, d, i, wrench)
+        # wrench is in the contact frame, the force geom1 exerts on geom2
+        force = wrench[:3] @ c.frame.reshape(3, 3)
+        feet[list(world.foot_body_ids).index(body)] += force if c.geom1 == floor else -force
+    return feet, others
+
+
+def test_batch_readout_agrees_with_each_world_and_with_mujoco():
+    """Two randomised worlds (delay, torque noise, different masses) stepped as a batch give
+    bit-identical trajectories to the same worlds stepped one by one with full Commands; the
+    sensor read-out equals World.state, data.xpos/xquat, and the per-contact floor forces,
+    also once the robot has fallen and lies on the floor with other bodies."""
+    from sim.batch import WorldBatch
+    from sim.randomization import DomainRandomization
+
+    rng = np.random.default_rng(3)
+    configs = [DomainRandomization().sample(rng, 5.0) for _ in range(2)]
+    configs[0].control_delay, configs[1].control_delay = 1, 2
+    batch = WorldBatch([World(world_config=c) for c in configs])
+    single = [World(world_config=c) for c in configs]
+    start = (np.array([0, 0, 0.79]), np.array([1.0, 0, 0, 0]), CFG.default_dof_pos)
+    for i in range(2):
+        batch.worlds[i].reset(*start)
+        batch.read(i)
+        single[i].reset(*start)
+    ids = [single[0].model.body(b).id for b in CFG.metric_bodies]
+    twist = np.zeros(6)
+    saw_collision = False
+    for k in range(150):  # 3 s: PD alone topples the robot onto the floor
+        q = CFG.default_dof_pos + 0.2 * np.sin(0.1 * k + np.arange(23))
+        bs = batch.step_position(np.stack([q, q]))
+        for i in range(2):
+            state = single[i].step(Command.position(q, CFG.kp, CFG.kd))
+            np.testing.assert_array_equal(batch.worlds[i].data.qpos, single[i].data.qpos)
+            s = bs.state(i)
+            for name in ("root_pos", "root_quat", "dof_pos", "dof_vel", "foot_force", "torso_quat"):
+                np.testing.assert_allclose(getattr(s, name), getattr(state, name), atol=1e-12, err_msg=name)
+            np.testing.assert_allclose(s.projected_gravity, state.projected_gravity, atol=1e-9)
+            assert bs.fell[i] == single[i].has_fallen(state)
+            np.testing.assert_allclose(bs.body_pos[i], single[i].data.xpos[ids], atol=1e-12)
+            np.testing.assert_allclose(bs.body_quat[i], single[i].data.xquat[ids], atol=1e-12)
+            for j, b in enumerate(ids):  # mj_objectVelocity: (angular, linear), world frame
+                mujoco.mj_objectVelocity(
+                    single[i].model, single[i].data, mujoco.mjtObj.mjOBJ_XBODY, b, twist, 0
+                )
+                np.testing.assert_allclose(bs.body_ang_vel[i, j], twist[:3], atol=1e-9)
+                np.testing.assert_allclose(bs.body_lin_vel[i, j], twist[3:], atol=1e-9)
+            np.testing.assert_allclose(bs.torque[i], single[i].last_torque, atol=1e-9)
+            feet, others = _contact_loop(single[i])
+            np.testing.assert_allclose(bs.foot_force_xyz[i], feet, atol=1e-6)
+            assert bs.collisions[i] == others
+            saw_collision |= others > 0
+    assert bs.fell.all() and saw_collision
