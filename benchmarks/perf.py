@@ -101,9 +101,14 @@ def measure_retarget(frames: int = 300) -> dict:
 
 def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_squat") -> dict:
     """Throughput of the RL tracking env [env steps/s] against the raw physics of the same
-    worlds in the same run (``num_envs`` x decimation bare ``mj_step``s per control step):
-    the env alone (random actions), the env plus actor inference, and the residual mode
-    (the QP inside the env) with inference."""
+    worlds in the same run: the env alone (random actions), the env plus actor inference,
+    and the residual mode (the QP inside the env) with inference.
+
+    Raw physics is ``num_envs`` x decimation bare ``mj_step``s per control step, from the
+    env's own reset states under a PD hold of the default pose loaded once. The env runs also report
+    their physics share: the fraction of their wall time spent inside the worlds' step
+    calls (``WorldBatch.physics_seconds``), i.e. the ratio to the physics of exactly the
+    states the env visited."""
     import torch
 
     from motion.io import load_motion
@@ -115,8 +120,9 @@ def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_sq
     rng = np.random.default_rng(0)
     out: dict[str, float] = {"num_envs": num_envs}
 
-    def rate(env: TrackingEnv, actor: ActorCritic | None, count: int) -> float:
+    def rate(env: TrackingEnv, actor: ActorCritic | None, count: int) -> tuple[float, float]:
         obs, _ = env.reset()
+        env.batch.physics_seconds = 0.0
         start = time.perf_counter()
         for _ in range(count):
             if actor is None:
@@ -125,19 +131,26 @@ def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_sq
                 with torch.no_grad():
                     actions = actor.act_deterministic(torch.from_numpy(obs)).numpy()
             obs, *_ = env.step(actions)
-        return num_envs * count / (time.perf_counter() - start)
+        elapsed = time.perf_counter() - start
+        return num_envs * count / elapsed, env.batch.physics_seconds / elapsed
 
     env = TrackingEnv(motion, EnvConfig(num_envs=num_envs))
+    env.reset()
+    hold = Command.position(env.cfg.default_dof_pos, env.cfg.kp, env.cfg.kd)
+    for world in env.worlds:  # PD on the default pose, loaded once: the robots topple as in the env
+        world.apply(hold)
     start = time.perf_counter()
     for _ in range(steps):
         for world in env.worlds:
             mujoco.mj_step(world.model, world.data, world.substeps)
     out["raw_physics_steps_per_s"] = num_envs * steps / (time.perf_counter() - start)
     model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
-    out["env_steps_per_s"] = rate(env, None, steps)
-    out["env_policy_steps_per_s"] = rate(env, model, steps)
+    out["env_steps_per_s"], out["env_physics_share"] = rate(env, None, steps)
+    out["env_policy_steps_per_s"], out["env_policy_physics_share"] = rate(env, model, steps)
     residual = TrackingEnv(motion, EnvConfig(num_envs=num_envs, residual=True))
-    out["residual_policy_steps_per_s"] = rate(residual, model, max(steps // 4, 10))
+    out["residual_policy_steps_per_s"], out["residual_policy_physics_share"] = rate(
+        residual, model, max(steps // 4, 10)
+    )
     raw = out["raw_physics_steps_per_s"]
     out.update(
         {
@@ -178,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.env:
         e = measure_env(args.envs)
         print(
-            f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread [env steps/s] (ratio to raw physics)"
+            f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread [env steps/s]"
+            " (ratio to raw physics) [physics share of the run]"
         )
         print(f"raw physics (N x decimation mj_step) {e['raw_physics_steps_per_s']:8.0f}")
         for key, label in (
@@ -186,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
             ("env_policy", "env + actor inference"),
             ("residual_policy", "residual (QP in env) + actor"),
         ):
-            print(f"{label:<37}{e[key + '_steps_per_s']:8.0f}  ({e[key + '_ratio']:.2f})")
+            print(
+                f"{label:<37}{e[key + '_steps_per_s']:8.0f}  ({e[key + '_ratio']:.2f})"
+                f"  [{e[key + '_physics_share']:.2f}]"
+            )
     if args.qp is not None:
         import qpsolvers
 

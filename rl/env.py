@@ -31,7 +31,8 @@ from motion.config import load_robot_config
 from motion.format import RobotMotion
 from motion.robot import default_robot
 from rl import rewards as R
-from sim.command import Command, State
+from sim.batch import BatchState, WorldBatch
+from sim.command import State
 from sim.randomization import DomainRandomization
 from sim.world import World, WorldConfig
 
@@ -72,8 +73,11 @@ class EnvConfig:
     extra: dict = field(default_factory=dict)
 
 
-def proprioception(state: State, last_action: np.ndarray, default_dof_pos: np.ndarray) -> np.ndarray:
-    """One step of the actor's proprioception (``PROPRIO`` floats; layout in the module doc)."""
+def proprioception(
+    state: State | BatchState, last_action: np.ndarray, default_dof_pos: np.ndarray
+) -> np.ndarray:
+    """One step of the actor's proprioception (``PROPRIO`` floats, per world for a
+    ``BatchState``; layout in the module doc)."""
     return np.concatenate(
         [
             state.dof_pos - default_dof_pos,
@@ -81,7 +85,8 @@ def proprioception(state: State, last_action: np.ndarray, default_dof_pos: np.nd
             0.25 * state.root_ang_vel_local,
             state.projected_gravity,
             last_action,
-        ]
+        ],
+        axis=-1,
     )
 
 
@@ -109,6 +114,7 @@ class TrackingEnv:
             dr.sample(self.rng, motion.duration) if dr else WorldConfig() for _ in range(c.num_envs)
         ]
         self.worlds = [World(world_config=wc) for wc in self.world_configs]
+        self.batch = WorldBatch(self.worlds)
         self.dt = self.worlds[0].control_dt
         self.ref = motion.resample(self.worlds[0].control_hz)
         self.T = self.ref.num_frames
@@ -131,9 +137,7 @@ class TrackingEnv:
         self.air_time = np.zeros((n, 2))  # seconds since each foot last carried load
         self.last_contact = np.ones((n, 2), dtype=bool)
         self.history = np.zeros((n, c.history, PROPRIO))
-        self.prev_body_pos = np.zeros((n, 24, 3))
-        self.prev_body_quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 24, 1))
-        self.states: list[State] = [None] * n  # type: ignore[list-item]
+        self.batch_state: BatchState = self.batch.state()
         self.physical = np.array([list(wc.physical_parameters().values()) for wc in self.world_configs])
         self.qp = None
         if c.residual:
@@ -155,14 +159,27 @@ class TrackingEnv:
             ang[1:] = _ang_vel(self.ref_body_quat[1:], self.ref_body_quat[:-1], self.dt)
             ang[0] = ang[1]
         self.ref_body_ang_vel = ang
-        self.ref_dof_vel = ref.dof_vel
+        self.ref_dof_vel = ref.dof_vel  # RobotMotion derives velocities on every access: keep them
+        self.ref_root_lin_vel, self.ref_root_ang_vel = ref.root_lin_vel, ref.root_ang_vel
         self.upper = np.array([b in UPPER_BODIES or "shoulder" in b or "elbow" in b for b in bodies])
         self.lower = ~self.upper
         self.feet = np.array([b in self.cfg.feet_bodies for b in bodies])
-        self.body_ids = [self.worlds[0].model.body(b).id for b in bodies]
 
     # ------------------------------------------------------------------ episodes
-    def _reset_env(self, i: int) -> None:
+    @property
+    def states(self) -> list[State]:
+        return [self.batch_state.state(i) for i in range(self.config.num_envs)]
+
+    def _reset_envs(self, envs: np.ndarray) -> None:
+        for i in envs:
+            self._reset_world(int(i))
+        self.batch_state = bs = self.batch.state()
+        self.history[envs] = self._proprio()[envs, None]
+        if self.qp is not None:
+            for i in envs:
+                self.qp[i].reset(self.ref, bs.state(int(i)), start_frame=int(self.frame[i]))
+
+    def _reset_world(self, i: int) -> None:
         ref = self.ref
         k = int(self.rng.integers(0, max(self.T - 2, 1))) if self.config.rsi else 0
         world = self.worlds[i]
@@ -171,43 +188,39 @@ class TrackingEnv:
             self.world_configs[i] = dr.sample(self.rng, self.ref.duration)
             world.set_physical(self.world_configs[i])
             self.physical[i] = list(self.world_configs[i].physical_parameters().values())
-        state = world.reset(
+        world.reset(
             ref.root_pos[k],
             ref.root_quat[k],
             ref.dof_pos[k],
-            ref.root_lin_vel[k],
-            ref.root_ang_vel[k],
-            ref.dof_vel[k],
+            self.ref_root_lin_vel[k],
+            self.ref_root_ang_vel[k],
+            self.ref_dof_vel[k],
         )
         self.frame[i], self.episode_steps[i] = k, 0
         self.last_action[i] = 0.0
         self.air_time[i], self.last_contact[i] = 0.0, True
-        self.states[i] = state
-        self.prev_body_pos[i] = world.data.xpos[self.body_ids]
-        self.prev_body_quat[i] = world.data.xquat[self.body_ids]
-        self.history[i] = self._proprio(i)[None]
-        if self.qp is not None:
-            self.qp[i].reset(ref, state, start_frame=k)
+        self.batch.read(i)
 
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
-        for i in range(self.config.num_envs):
-            self._reset_env(i)
+        self._reset_envs(np.arange(self.config.num_envs))
         return self._observations()
 
     # ------------------------------------------------------------------ observations
-    def _proprio(self, i: int) -> np.ndarray:
-        return proprioception(self.states[i], self.last_action[i], self.cfg.default_dof_pos)
+    def _proprio(self) -> np.ndarray:
+        return proprioception(self.batch_state, self.last_action, self.cfg.default_dof_pos)
 
     def _critic_extra(self) -> np.ndarray:
         """(N, CRITIC_EXTRA): reference bodies in the robot's heading frame, pelvis-frame
         linear velocity, randomised physical parameters."""
-        root_pos = np.stack([s.root_pos for s in self.states])
-        root_quat = np.stack([s.root_quat for s in self.states])
-        lin_world = np.stack([s.root_lin_vel for s in self.states])
+        bs = self.batch_state
+        root_pos, root_quat, lin_world = bs.root_pos, bs.root_quat, bs.root_lin_vel
         k = np.minimum(self.frame, self.T - 1)
-        heading = rotations.from_axis_angle(np.array([0.0, 0.0, 1.0]), rotations.yaw(root_quat))
-        rel = self.ref_body_pos[k] - root_pos[:, None]
-        rel = rotations.rotate_inverse(np.repeat(heading[:, None], rel.shape[1], axis=1), rel)
+        yaw = rotations.yaw(root_quat)[:, None]
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        d = self.ref_body_pos[k] - root_pos[:, None]  # into the heading frame: R_z(-yaw) d
+        rel = np.stack(
+            [cos * d[..., 0] + sin * d[..., 1], cos * d[..., 1] - sin * d[..., 0], d[..., 2]], axis=-1
+        )
         lin = rotations.rotate_inverse(root_quat, lin_world)
         return np.concatenate([rel.reshape(len(k), -1), lin, self.physical], axis=1)
 
@@ -219,40 +232,34 @@ class TrackingEnv:
         return obs.astype(np.float32), critic.astype(np.float32)
 
     # ------------------------------------------------------------------ step
-    def _command(self, i: int, action: np.ndarray) -> Command:
-        a = np.clip(action, -self.config.action_clip, self.config.action_clip)
-        if self.qp is not None:
-            base = self.qp[i].act(self.states[i], self.frame[i] * self.dt)
-            base.q = base.q + self.config.residual_scale * a
-            return base
-        return Command.position(
-            self.cfg.default_dof_pos + self.config.action_scale * a, self.cfg.kp, self.cfg.kd
-        )
+    def _physics_step(self, actions: np.ndarray) -> BatchState:
+        a = np.clip(actions, -self.config.action_clip, self.config.action_clip)
+        if self.qp is None:
+            return self.batch.step_position(self.cfg.default_dof_pos + self.config.action_scale * a)
+        commands = []
+        bs = self.batch_state
+        for i, qp in enumerate(self.qp):
+            base = qp.act(bs.state(i), self.frame[i] * self.dt)
+            base.q = base.q + self.config.residual_scale * a[i]
+            commands.append(base)
+        return self.batch.step(commands)
 
     def step(self, actions: np.ndarray):
-        n = self.config.num_envs
-        s = {k: [] for k in ("body_pos", "body_quat", "dof_pos", "dof_vel", "torque", "foot_contact",
-                             "foot_force", "foot_force_xyz", "collisions", "fell")}  # fmt: skip
-        for i in range(n):
-            world = self.worlds[i]
-            state = world.step(self._command(i, actions[i]))
-            self.states[i] = state
-            s["body_pos"].append(world.data.xpos[self.body_ids])
-            s["body_quat"].append(world.data.xquat[self.body_ids])
-            s["dof_pos"].append(state.dof_pos)
-            s["dof_vel"].append(state.dof_vel)
-            s["torque"].append(world.last_torque)
-            s["foot_contact"].append(state.foot_contact)
-            s["foot_force"].append(state.foot_force)
-            forces, collisions = world.floor_contact_forces()
-            s["foot_force_xyz"].append(forces)
-            s["collisions"].append(collisions)
-            s["fell"].append(world.has_fallen(state))
-        s = {k: np.array(v) for k, v in s.items()}
-        s["body_vel"] = (s["body_pos"] - self.prev_body_pos) / self.dt
-        s["body_ang_vel"] = _ang_vel(s["body_quat"], self.prev_body_quat, self.dt)
+        self.batch_state = bs = self._physics_step(actions)
+        s = {
+            "body_pos": bs.body_pos,
+            "body_quat": bs.body_quat,
+            "dof_pos": bs.dof_pos,
+            "dof_vel": bs.dof_vel,
+            "torque": bs.torque,
+            "foot_contact": bs.foot_contact,
+            "foot_force": bs.foot_force,
+            "foot_force_xyz": bs.foot_force_xyz,
+            "collisions": bs.collisions,
+            "fell": bs.fell,
+        }
+        s["body_vel"], s["body_ang_vel"] = bs.body_lin_vel, bs.body_ang_vel  # MuJoCo's, world frame
         s["foot_vel_xy"] = s["body_vel"][:, self.feet, :2]
-        self.prev_body_pos, self.prev_body_quat = s["body_pos"].copy(), s["body_quat"].copy()
         # legged_gym's air time: contact filtered over two steps, rewarded at first contact
         contact = s["foot_contact"] | self.last_contact
         self.air_time += self.dt
@@ -281,22 +288,25 @@ class TrackingEnv:
         errors = R.tracking_errors(s, self.upper, self.lower, self.feet, self.config.body_pos_frame)
         raw_penalties = R.penalties(s, self.limits)
         rewards = R.reward_vector(errors, raw_penalties, self.sigma, self.curricula.alpha, self.dt)
-        self.sigma.update({name: float(e.mean()) for name, e in errors.items()})  # online, every step
+        error_means = dict(zip(errors, np.stack(list(errors.values())).mean(axis=1).tolist(), strict=True))
+        penalty_means = dict(
+            zip(raw_penalties, np.stack(list(raw_penalties.values())).mean(axis=1).tolist(), strict=True)
+        )
+        self.sigma.update(error_means)  # online, every step
         self.last_action = np.asarray(actions, dtype=float).copy()
-        for i in range(n):
-            self.history[i] = np.roll(self.history[i], 1, axis=0)
-            self.history[i, 0] = self._proprio(i)
+        self.history = np.roll(self.history, 1, axis=1)
+        self.history[:, 0] = self._proprio()
         dones = terminated | time_out
         terminal_critic = self._observations()[1][time_out] if time_out.any() else None
         infos = {
             "terminal_critic_obs": terminal_critic,
             "time_outs": time_out.copy(),
             "episode_steps": self.episode_steps.copy(),
-            "errors": {k: float(v.mean()) for k, v in errors.items()},
-            "penalties": {k: float(v.mean()) for k, v in raw_penalties.items()},
+            "errors": error_means,
+            "penalties": penalty_means,
             "fell": s["fell"].copy(),
         }
-        for i in np.flatnonzero(dones):
-            self._reset_env(i)
+        if dones.any():
+            self._reset_envs(np.flatnonzero(dones))
         obs, critic = self._observations()
         return obs, critic, rewards.astype(np.float32), dones, infos
