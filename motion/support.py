@@ -51,12 +51,10 @@ def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
         normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
         if np.all(np.einsum("ij,ij->i", point - hull, normals) <= 0):
             return point.copy()
-    best, best_d = None, np.inf
-    for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
-        ab = b - a
-        s = np.clip((point - a) @ ab / max(ab @ ab, 1e-18), 0.0, 1.0)
-        candidate = a + s * ab
-        d = np.linalg.norm(point - candidate)
-        if d < best_d:
-            best, best_d = candidate, d
-    return best
+    a = hull  # the closest point of every edge a -> b at once; the first of the nearest wins
+    ab = np.roll(hull, -1, axis=0) - a
+    s = np.clip(
+        np.einsum("ij,ij->i", point - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18), 0.0, 1.0
+    )
+    candidates = a + s[:, None] * ab
+    return candidates[int(np.argmin(np.linalg.norm(point - candidates, axis=1)))]

@@ -37,25 +37,29 @@ class DynamicsState:
         self.model = robot.model
         self.data = robot.model.createData()
         self._zero = np.zeros(robot.model.nv)
+        self.mass = pin.computeTotalMass(robot.model)
         self._jacobians: dict[int, np.ndarray] = {}
 
     def compute(self, q: np.ndarray, v: np.ndarray) -> DynamicsState:
         model, data = self.model, self.data
         self.q, self.v = q, v
-        pin.computeAllTerms(model, data, q, v)  # M, nle, joint Jacobians, com, Jcom
+        # M, nle, joint Jacobians, com, vcom, Jcom; its RNEA pass at zero joint acceleration
+        # leaves data.a = the drift accelerations the frame terms need
+        pin.computeAllTerms(model, data, q, v)
         self.mass_matrix = np.triu(data.M) + np.triu(data.M, 1).T
         self.nle = data.nle.copy()
-        pin.forwardKinematics(model, data, q, v, self._zero)  # accelerations = drift terms
-        pin.updateFramePlacements(model, data)
         self.com = data.com[0].copy()
         self.com_vel = data.vcom[0].copy()
         self.com_jacobian = data.Jcom.copy()
-        pin.centerOfMass(model, data, q, v, self._zero)
-        self.com_drift = data.acom[0].copy()
         if self.with_centroidal:
             pin.computeCentroidalMapTimeVariation(model, data, q, v)
             self.centroidal_map = data.Ag.copy()  # (6, nv): [linear; angular] momentum
             self.centroidal_drift = data.dAg @ v
+            self.com_drift = self.centroidal_drift[:3] / self.mass  # d(m c)/dt at zero qdd
+        else:
+            pin.centerOfMass(model, data, q, v, self._zero)  # also forward kinematics at qdd = 0
+            self.com_drift = data.acom[0].copy()
+        pin.updateFramePlacements(model, data)
         self._jacobians.clear()
         return self
 
