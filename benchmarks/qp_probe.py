@@ -1,4 +1,4 @@
-"""``python -m benchmarks.qp_probe MOTION [--set KEY=VALUE ...] [--seeds N] [--trace A:B]``.
+"""``python -m benchmarks.qp_probe MOTION [--set KEY=VALUE ...] [--seeds N] [--trace A:B] [--grid KEY=V1,V2 ...]``.
 
 The QP controller on one motion with ``QPConfig`` fields overridden: ELR, E_mpbpe and the
 controller's counters per seed (initial joint noise 0.02 rad). ``--trace A:B`` also prints,
@@ -6,13 +6,16 @@ for seed 0 and every third control step in [A, B), what decides a fall: the refe
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
 (from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
-the CoM to the left foot alone.
+the CoM to the left foot alone. ``--grid`` runs every combination of the listed
+``QPConfig`` values (on top of ``--set``) and prints one row per combination: ELR and
+E_mpbpe per seed and their means.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import sys
 
 import mujoco
@@ -116,13 +119,39 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="QPConfig overrides")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--trace", help="START:STOP control steps to trace (seed 0, no noise)")
+    parser.add_argument(
+        "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="QPConfig values to combine"
+    )
     args = parser.parse_args(argv)
     motion = load_motion(args.motion)
-    config = QPConfig(**_parse_overrides(args.set))
-    for seed in range(args.seeds):
-        traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
-        error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
-        print(f"seed {seed}: ELR {traj.elr:.2f}  E_mpbpe {error:.1f} mm  {traj.stats}")
+    base = _parse_overrides(args.set)
+
+    def run(config: QPConfig, verbose: bool) -> list[tuple[float, float]]:
+        out = []
+        for seed in range(args.seeds):
+            traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
+            error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
+            out.append((traj.elr, error))
+            if verbose:
+                print(f"seed {seed}: ELR {traj.elr:.2f}  E_mpbpe {error:.1f} mm  {traj.stats}")
+        return out
+
+    config = QPConfig(**base)
+    if args.grid:
+        keys = [item.partition("=")[0] for item in args.grid]
+        values = [item.partition("=")[2].split(",") for item in args.grid]
+        print(f"{' '.join(keys)} | ELR per seed | E_mpbpe per seed (mm) | mean ELR | mean E_mpbpe")
+        for combo in itertools.product(*values):
+            overrides = _parse_overrides([f"{k}={v}" for k, v in zip(keys, combo, strict=True)])
+            rows = run(QPConfig(**{**base, **overrides}), verbose=False)
+            elr, err = np.array(rows).T
+            print(
+                f"{' '.join(combo)} | {' '.join(f'{e:.2f}' for e in elr)} | {' '.join(f'{e:.1f}' for e in err)}"
+                f" | {elr.mean():.2f} | {err.mean():.1f}",
+                flush=True,
+            )
+    else:
+        run(config, verbose=True)
     if args.trace:
         start, _, stop = args.trace.partition(":")
         _trace(motion, config, int(start), int(stop))
