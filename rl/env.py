@@ -1,4 +1,6 @@
-"""Batched motion-tracking environment on ``sim/`` (N MuJoCo worlds, stepped in turn).
+"""Batched motion-tracking environment on ``sim/``: N MuJoCo worlds in a
+``sim.batch.WorldBatch``, stepped in one loop and read out as arrays, so the rewards,
+terminations and observations are computed once for all worlds.
 
 Control 50 Hz / physics 200 Hz (the world's defaults). Reference State Initialisation at
 a random frame; an episode ends on a fall (PBHC's gravity rule), at the end of the clip
