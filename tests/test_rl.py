@@ -165,6 +165,8 @@ COMMITTED = {  # results/rl run -> the motion it was trained on
     "residual_horse_stance": "pbhc_motions/Horse-stance_pose.pkl",
     "pbhc_human_squat": "human_squat",
     "residual_human_squat": "human_squat",
+    "residual_human_squat_root": "human_squat",
+    "residual_horse_stance_root": "pbhc_motions/Horse-stance_pose.pkl",
 }
 
 
