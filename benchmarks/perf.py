@@ -99,7 +99,9 @@ def measure_retarget(frames: int = 300) -> dict:
     }
 
 
-def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_squat") -> dict:
+def measure_env(
+    num_envs: int = 8, steps: int = 200, motion_name: str = "slow_squat", repeats: int = 1
+) -> dict:
     """Throughput of the RL tracking env [env steps/s] against the raw physics of the same
     worlds in the same run: the env alone (random actions), the env plus actor inference,
     and the residual mode (the QP inside the env) with inference.
@@ -108,7 +110,7 @@ def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_sq
     env's own reset states under a PD hold of the default pose loaded once. The env runs also report
     their physics share: the fraction of their wall time spent inside the worlds' step
     calls (``WorldBatch.physics_seconds``), i.e. the ratio to the physics of exactly the
-    states the env visited."""
+    states the env visited. Each figure is the median over ``repeats`` runs."""
     import torch
 
     from motion.io import load_motion
@@ -134,23 +136,30 @@ def measure_env(num_envs: int = 8, steps: int = 200, motion_name: str = "slow_sq
         elapsed = time.perf_counter() - start
         return num_envs * count / elapsed, env.batch.physics_seconds / elapsed
 
+    def raw(env: TrackingEnv) -> float:
+        env.reset()
+        hold = Command.position(env.cfg.default_dof_pos, env.cfg.kp, env.cfg.kd)
+        for world in env.worlds:  # PD on the default pose, loaded once: the robots topple as in the env
+            world.apply(hold)
+        start = time.perf_counter()
+        for _ in range(steps):
+            for world in env.worlds:
+                mujoco.mj_step(world.model, world.data, world.substeps)
+        return num_envs * steps / (time.perf_counter() - start)
+
     env = TrackingEnv(motion, EnvConfig(num_envs=num_envs))
-    env.reset()
-    hold = Command.position(env.cfg.default_dof_pos, env.cfg.kp, env.cfg.kd)
-    for world in env.worlds:  # PD on the default pose, loaded once: the robots topple as in the env
-        world.apply(hold)
-    start = time.perf_counter()
-    for _ in range(steps):
-        for world in env.worlds:
-            mujoco.mj_step(world.model, world.data, world.substeps)
-    out["raw_physics_steps_per_s"] = num_envs * steps / (time.perf_counter() - start)
     model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
-    out["env_steps_per_s"], out["env_physics_share"] = rate(env, None, steps)
-    out["env_policy_steps_per_s"], out["env_policy_physics_share"] = rate(env, model, steps)
     residual = TrackingEnv(motion, EnvConfig(num_envs=num_envs, residual=True))
-    out["residual_policy_steps_per_s"], out["residual_policy_physics_share"] = rate(
-        residual, model, max(steps // 4, 10)
-    )
+    runs = []
+    for _ in range(repeats):
+        run = {"raw_physics_steps_per_s": raw(env)}
+        run["env_steps_per_s"], run["env_physics_share"] = rate(env, None, steps)
+        run["env_policy_steps_per_s"], run["env_policy_physics_share"] = rate(env, model, steps)
+        run["residual_policy_steps_per_s"], run["residual_policy_physics_share"] = rate(
+            residual, model, max(steps // 4, 10)
+        )
+        runs.append(run)
+    out.update({key: float(np.median([run[key] for run in runs])) for key in runs[0]})
     raw = out["raw_physics_steps_per_s"]
     out.update(
         {
@@ -189,9 +198,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{rt['frames_per_s']:.0f} frames/s, mean residual {rt['residual_mm']:.2f} mm"
         )
     if args.env:
-        e = measure_env(args.envs)
+        e = measure_env(args.envs, repeats=args.repeats)
         print(
-            f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread [env steps/s]"
+            f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread, median of {args.repeats} [env steps/s]"
             " (ratio to raw physics) [physics share of the run]"
         )
         print(f"raw physics (N x decimation mj_step) {e['raw_physics_steps_per_s']:8.0f}")
