@@ -54,6 +54,7 @@ class Job:
     init_noise: float
     dr: bool
     pushes: bool
+    score_frames: int | None = None  # score only the first N reference frames of the whole-clip rollout
 
 
 def default_controllers() -> list[str]:
@@ -112,12 +113,16 @@ def run_job(job: Job) -> dict:
         traj = rollout(
             controller, motion, seed=job.seed, world_config=world_config, init_dof_noise=job.init_noise
         )
-        metrics = tracking_metrics(traj.achieved, traj.reference)
+        achieved, reference = traj.achieved, traj.reference
+        if job.score_frames is not None:
+            reference = reference.slice(0, min(job.score_frames, reference.num_frames))
+            achieved = achieved.slice(0, min(achieved.num_frames, reference.num_frames))
+        metrics = tracking_metrics(achieved, reference)
         row.update(
-            fell=traj.fell,
-            elr=traj.elr,
+            fell=traj.fell and metrics.frames < reference.num_frames,
+            elr=metrics.elr,
             frames=metrics.frames,
-            reference_frames=traj.reference.num_frames,
+            reference_frames=reference.num_frames,
             metrics=metrics.as_dict(),
             stats=traj.stats,
             wall_s=time.perf_counter() - start,
@@ -250,8 +255,14 @@ def run_bench(
     pushes: bool = False,
     command: str = "",
     progress: bool = True,
+    score_frames: int | None = None,
 ) -> list[dict]:
-    jobs = [Job(c, m, s, init_noise, dr, pushes) for m in motions for c in controllers for s in range(seeds)]
+    jobs = [
+        Job(c, m, s, init_noise, dr, pushes, score_frames)
+        for m in motions
+        for c in controllers
+        for s in range(seeds)
+    ]
     rows: list[dict] = []
     start = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="bench", disable=not progress)
@@ -279,6 +290,7 @@ def run_bench(
         "init_noise": init_noise,
         "domain_randomization": dr,
         "pushes": pushes,
+        "score_frames": score_frames,
         "wall_s": wall,
         "cpu": os.cpu_count(),
     }
@@ -309,6 +321,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     parser.add_argument(
+        "--score-frames",
+        type=int,
+        metavar="N",
+        help="roll out the whole clip but score (metrics and ELR) only its first N control frames",
+    )
+    parser.add_argument(
         "--quick", action="store_true", help="small preset: pd and qp on slow_squat, 1 seed, 3 s"
     )
     args = parser.parse_args(argv)
@@ -334,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         dr=args.dr,
         pushes=args.pushes,
         command=command,
+        score_frames=args.score_frames,
     )
     print(markdown_table(table))
     print(f"wrote {args.out}/results.json, metrics.csv, metrics.md, summary.png")

@@ -105,3 +105,16 @@ def test_render_writes_a_playable_mp4(tmp_path):
     frames = reader.count_frames()
     assert frames >= 10
     assert reader.get_data(frames - 1).shape == (120, 160, 3)
+
+
+def test_score_frames_scores_a_prefix_of_the_whole_clip_rollout():
+    """PD replay of slow_squat falls within the clip, but not in its first 10 frames: scored
+    on those frames alone it has ELR 1.0 and metrics over exactly 10 frames."""
+    from benchmarks.bench import Job, run_job
+
+    full = run_job(Job("pd", "slow_squat", 0, 0.02, False, False))
+    prefix = run_job(Job("pd", "slow_squat", 0, 0.02, False, False, score_frames=10))
+    assert full["elr"] < 0.5 and full["fell"]
+    assert prefix["elr"] == 1.0 and not prefix["fell"]
+    assert prefix["frames"] == prefix["reference_frames"] == 10
+    assert prefix["metrics"]["E_mpbpe_mm"] < full["metrics"]["E_mpbpe_mm"]
