@@ -168,6 +168,7 @@ COMMITTED = {  # results/rl run -> the motion it was trained on
     "residual_human_squat_root": "human_squat",
     "residual_horse_stance_root": "pbhc_motions/Horse-stance_pose.pkl",
     "residual_human_squat_root_nodr": "human_squat",
+    "residual_horse_stance_root_nodr": "pbhc_motions/Horse-stance_pose.pkl",
 }
 
 
