@@ -9,7 +9,7 @@ else (body poses, foot forces, contact counts, torques) comes out of the sensor 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,16 +83,16 @@ class WorldBatch:
         self.sensors = first.sensors
         self.qpos_idx, self.dof_idx = first.qpos_idx, first.dof_idx
         cfg = self.config
+        missing = {cfg.root_body, cfg.torso_body} - set(cfg.metric_bodies)
+        if missing:  # their poses are read from the metric-body sensors
+            raise ValueError(f"WorldBatch needs {sorted(missing)} among the config's metric_bodies")
         self.root_index = cfg.metric_bodies.index(cfg.root_body)
-        self.torso_index = (
-            cfg.metric_bodies.index(cfg.torso_body) if cfg.torso_body in cfg.metric_bodies else None
-        )
+        self.torso_index = cfg.metric_bodies.index(cfg.torso_body)
         n, m = len(self.worlds), first.model
         self._time = np.zeros(n)
         self._qpos = np.zeros((n, m.nq))
         self._qvel = np.zeros((n, m.nv))
         self._sensors = np.zeros((n, m.nsensordata))
-        self._torso_quat = np.zeros((n, 4))
         self.physics_seconds = 0.0  # wall time inside the worlds' step calls (benchmarks read it)
         for i in range(n):
             self.read(i)
@@ -107,24 +107,22 @@ class WorldBatch:
         self._qpos[i] = d.qpos
         self._qvel[i] = d.qvel
         self._sensors[i] = d.sensordata
-        if self.torso_index is None:
-            self._torso_quat[i] = d.xquat[self.worlds[i].torso_id]
 
     def step_position(self, q_target: np.ndarray) -> BatchState:
         """One control period of every world under PD on ``q_target`` (N, J) with the
         config gains (each world's gain scales apply): ``World.step_position``."""
-        for i, world in enumerate(self.worlds):
-            start = time.perf_counter()
-            world.step_position(q_target[i])
-            self.physics_seconds += time.perf_counter() - start
-            self.read(i)
-        return self.state()
+        return self._step_each(lambda i, world: world.step_position(q_target[i]))
 
     def step(self, commands: Sequence[Command]) -> BatchState:
         """One control period of every world under its own full ``Command``."""
-        for i, (world, command) in enumerate(zip(self.worlds, commands, strict=True)):
+        if len(commands) != len(self.worlds):
+            raise ValueError(f"{len(commands)} commands for {len(self.worlds)} worlds")
+        return self._step_each(lambda i, world: world.advance(commands[i]))
+
+    def _step_each(self, advance: Callable[[int, World], None]) -> BatchState:
+        for i, world in enumerate(self.worlds):
             start = time.perf_counter()
-            world.step(command)
+            advance(i, world)
             self.physics_seconds += time.perf_counter() - start
             self.read(i)
         return self.state()
@@ -164,8 +162,6 @@ class WorldBatch:
             body_lin_vel=sensors[:, layout.body_lin_vel].reshape(n, -1, 3),
             body_ang_vel=sensors[:, layout.body_ang_vel].reshape(n, -1, 3),
             torque=sensors[:, layout.torque].copy(),
-            torso_quat=body_quat[:, self.torso_index].copy()
-            if self.torso_index is not None
-            else self._torso_quat.copy(),
+            torso_quat=body_quat[:, self.torso_index].copy(),
             fell=fell,
         )

@@ -12,6 +12,7 @@ physics substep.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -287,14 +288,12 @@ class World:
         self.pelvis_id = self.model.body(self.config.root_body).id
         self.torso_id = self.model.body(self.config.torso_body).id
         self.body_ids = {name: self.model.body(name).id for name in self.config.metric_bodies}
-        self.floor_geom = self.model.geom("floor").id
         self.foot_body_ids = np.array([self.model.body(b).id for b in self.config.feet_bodies])
         self.sensors = SensorLayout.of(self.model, self.config)
-        self.foot_sensor_adr = self.sensors.foot_touch
         self.effort_limit = self.config.effort_limit
         self.last_torque = np.zeros(self.config.num_dof)
         self._loaded = False  # a command is loaded in the actuators (none right after reset)
-        self._position_gains: tuple[np.ndarray, np.ndarray] | None = None  # loaded by step_position
+        self._position_gains_loaded = False  # the config gains are in the actuators (step_position)
         self.set_physical(world_config)
 
     def set_physical(self, world_config: WorldConfig) -> None:
@@ -319,7 +318,7 @@ class World:
         mujoco.mj_setConst(m, self.data)
         self.world_config = world_config
         self.kp_scale, self.kd_scale = world_config.kp_scale, world_config.kd_scale
-        self._position_gains = None
+        self._position_gains_loaded = False
         self.rng = np.random.default_rng(world_config.seed)
 
     @property
@@ -370,37 +369,26 @@ class World:
     def apply(self, command: Command) -> None:
         """Load the command into the actuators; MuJoCo re-evaluates it at every substep."""
         command.check(self.config.num_dof)
-        kp = command.kp * self.kp_scale
-        kd = command.kd * self.kd_scale
+        self._load_gains(
+            command.kp * self.kp_scale,
+            command.kd * self.kd_scale,
+            command.kd * self.kd_scale * command.dq + command.tau,
+        )
+        self.data.ctrl[self._act_write] = command.q
+        self._position_gains_loaded = False
+
+    def _load_gains(self, kp: np.ndarray, kd: np.ndarray, bias: np.ndarray | float) -> None:
         act = self.actuator_idx
         self.model.actuator_gainprm[act, 0] = kp
-        self.model.actuator_biasprm[act, 0] = kd * command.dq + command.tau
+        self.model.actuator_biasprm[act, 0] = bias
         self.model.actuator_biasprm[act, 1] = -kp
         self.model.actuator_biasprm[act, 2] = -kd
-        self.data.ctrl[act] = command.q
-        self._position_gains = None
 
-    def step_position(self, q_target: np.ndarray) -> None:
-        """``step(Command.position(q_target, config kp, config kd))`` without building a
-        ``Command`` or a ``State``: the gains are loaded once and only the targets change.
-        Read the result from ``data`` (or through ``sim.batch.WorldBatch``)."""
-        wc, d = self.world_config, self.data
-        if wc.torque_perturbation:
-            self._perturb_torques()
-        delay = min(wc.control_delay, self.substeps) if self._loaded else 0
-        self._substeps(delay)  # the previous command is still loaded: it holds meanwhile
-        if self._position_gains is None:
-            cfg, act = self.config, self.actuator_idx
-            kp, kd = cfg.kp * self.kp_scale, cfg.kd * self.kd_scale
-            self.model.actuator_gainprm[act, 0] = kp
-            self.model.actuator_biasprm[act, 0] = 0.0
-            self.model.actuator_biasprm[act, 1] = -kp
-            self.model.actuator_biasprm[act, 2] = -kd
-            self._position_gains = (kp, kd)
-        d.ctrl[self._act_write] = q_target
-        self._substeps(self.substeps - delay)
-        self._loaded = True
-        self.last_torque = d.sensordata[self.sensors.torque].copy()
+    def _load_position(self, q_target: np.ndarray) -> None:
+        if not self._position_gains_loaded:  # the config gains stay loaded until another command
+            self._load_gains(self.config.kp * self.kp_scale, self.config.kd * self.kd_scale, 0.0)
+            self._position_gains_loaded = True
+        self.data.ctrl[self._act_write] = q_target
 
     def step(self, command: Command) -> State:
         """Advance one control period; the PD torque is recomputed at every physics substep.
@@ -409,16 +397,28 @@ class World:
         With ``torque_perturbation`` f, a torque U(-f, f) x effort limit, drawn once per
         control period, is added to every joint (outside the actuators' clip).
         """
-        wc, d = self.world_config, self.data
+        self.advance(command)
+        return self.state()
+
+    def advance(self, command: Command) -> None:
+        """``step`` without building the ``State`` (read ``data``, or use ``sim.batch``)."""
+        self._control_period(lambda: self.apply(command))
+
+    def step_position(self, q_target: np.ndarray) -> None:
+        """``advance(Command.position(q_target, config kp, config kd))`` without building a
+        ``Command``: the gains are loaded once and only the targets change."""
+        self._control_period(lambda: self._load_position(q_target))
+
+    def _control_period(self, load: Callable[[], None]) -> None:
+        wc = self.world_config
         if wc.torque_perturbation:
             self._perturb_torques()
         delay = min(wc.control_delay, self.substeps) if self._loaded else 0
         self._substeps(delay)  # the previous command is still loaded: it holds meanwhile
-        self.apply(command)
+        load()
         self._substeps(self.substeps - delay)
         self._loaded = True
-        self.last_torque = d.actuator_force[self.actuator_idx].copy()
-        return self.state()
+        self.last_torque = self.data.actuator_force[self.actuator_idx].copy()
 
     def _perturb_torques(self) -> None:
         f = self.world_config.torque_perturbation * self.effort_limit
@@ -448,7 +448,7 @@ class World:
         Read from a MuJoCo touch sensor on a site enclosing each foot box (the sum of the
         normal forces of the contacts inside it); a foot is in contact when it carries load.
         """
-        force = self.data.sensordata[self.foot_sensor_adr].copy()
+        force = self.data.sensordata[self.sensors.foot_touch].copy()
         return force > 0.0, force
 
     def floor_contact_forces(self) -> tuple[np.ndarray, int]:
