@@ -39,16 +39,29 @@ def friction_pyramid(mu: float) -> np.ndarray:
 
 
 def joint_acceleration_bounds(
-    q: np.ndarray, dq: np.ndarray, lower: np.ndarray, upper: np.ndarray, vmax: np.ndarray, dt: float
+    q: np.ndarray,
+    dq: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    vmax: np.ndarray,
+    dt: float,
+    horizon: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Accelerations that keep the next step inside position and velocity limits.
+    """Accelerations that keep the joints inside their position and velocity limits.
 
-    Position: ``q + dq dt + qdd dt^2 / 2`` within limits; velocity: ``|dq + qdd dt| <= vmax``.
-    Where the state already sits past a limit the bounds still leave a feasible interval
-    (the one that brakes towards the limit).
+    Velocity: ``|dq + qdd dt| <= vmax`` over the control step ``dt``. Position: ``qdd`` held
+    for ``horizon`` (default ``dt``) keeps ``q + dq T + qdd T^2 / 2`` inside the limits.
+
+    The horizon matters at a mechanical stop. MuJoCo's soft joint limits let a loaded
+    joint sit a few mrad past its range; over one 20 ms step that becomes a demand of
+    tens of rad/s^2 back inside (5 mrad: 25 rad/s^2), which together with rigid feet and
+    friction cones makes a wide stance with both ankle rolls on their stops infeasible.
+    Over 0.1 s the same 5 mrad asks for 1 rad/s^2. Where the bounds still cross, they meet
+    at their midpoint.
     """
-    ub = np.minimum(2.0 * (upper - q - dq * dt) / dt**2, (vmax - dq) / dt)
-    lb = np.maximum(2.0 * (lower - q - dq * dt) / dt**2, (-vmax - dq) / dt)
+    horizon = dt if horizon is None else horizon
+    ub = np.minimum(2.0 * (upper - q - dq * horizon) / horizon**2, (vmax - dq) / dt)
+    lb = np.maximum(2.0 * (lower - q - dq * horizon) / horizon**2, (-vmax - dq) / dt)
     bad = lb > ub
     mid = 0.5 * (lb + ub)
     return np.where(bad, mid, lb), np.where(bad, mid, ub)

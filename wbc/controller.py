@@ -62,6 +62,7 @@ class QPConfig:
     swing_kp: float = 300.0
     qdd_regularisation: float = 1e-5
     force_regularisation: float = 1e-5
+    limit_horizon: float = 0.1  # position limits as acceleration bounds over this horizon [s]
     impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
     sole_margin: float = 0.01  # shrink the foot box for the QP's corners [m]
     timing: bool = False
@@ -349,7 +350,13 @@ class QPController:
         idx_v = self.robot.idx_v
         cfg = self.robot.config
         lb, ub = cons.joint_acceleration_bounds(
-            dyn.q[self.robot.idx_q], dyn.v[idx_v], cfg.dof_lower, cfg.dof_upper, cfg.velocity_limit, self.dt
+            dyn.q[self.robot.idx_q],
+            dyn.v[idx_v],
+            cfg.dof_lower,
+            cfg.dof_upper,
+            cfg.velocity_limit,
+            self.dt,
+            horizon=c.limit_horizon,
         )
         p.lb[idx_v], p.ub[idx_v] = lb, ub
         active = corner_active.ravel()
