@@ -162,25 +162,34 @@ def test_support_polygon_projection():
 
 
 def test_joint_limit_bounds_brake_over_their_horizon():
-    """Held for the horizon, the bound acceleration ends exactly on the limit; a joint
-    resting 5 mrad past its stop is asked back at 1 rad/s^2 over 0.1 s, not 25 over 20 ms."""
+    """Held for the horizon, the bound acceleration ends exactly on the limit; a joint resting
+    past its stop is only held to its velocity limit, not pulled back inside."""
     from wbc.constraints import joint_acceleration_bounds
 
     lower, upper, vmax = np.array([-0.26]), np.array([0.26]), np.array([30.0])
     q, dq, dt, horizon = np.array([0.2]), np.array([0.5]), 0.02, 0.1
-    lb, ub = joint_acceleration_bounds(q, dq, lower, upper, vmax, dt, horizon=horizon)
+    _, ub = joint_acceleration_bounds(q, dq, lower, upper, vmax, dt, horizon=horizon)
     assert q + dq * horizon + ub * horizon**2 / 2 == pytest.approx(upper)
     past = upper + 0.005
-    _, ub_one_step = joint_acceleration_bounds(past, np.zeros(1), lower, upper, vmax, dt)
-    _, ub_horizon = joint_acceleration_bounds(past, np.zeros(1), lower, upper, vmax, dt, horizon=horizon)
-    assert ub_one_step == pytest.approx(-25.0) and ub_horizon == pytest.approx(-1.0)
+    lb, ub = joint_acceleration_bounds(past, np.zeros(1), lower, upper, vmax, dt, horizon=horizon)
+    assert ub == pytest.approx(vmax / dt)  # the upper stop holds it: only the velocity limit
+    assert lb == pytest.approx(2.0 * (lower - past) / horizon**2)  # the lower limit still counts
 
 
-def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data):
+def _one_step_pullback_bounds(q, dq, lower, upper, vmax, dt, horizon=None):
+    """The bounds before: position limits over one control step, also past a stop."""
+    ub = np.minimum(2.0 * (upper - q - dq * dt) / dt**2, (vmax - dq) / dt)
+    lb = np.maximum(2.0 * (lower - q - dq * dt) / dt**2, (-vmax - dq) / dt)
+    mid = 0.5 * (lb + ub)
+    return np.where(lb > ub, mid, lb), np.where(lb > ub, mid, ub)
+
+
+def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
     """Horse-stance_pose between its two steps (50 Hz frames 100-190): the deep, wide stance
     holds both reference ankle rolls 14 mrad inside their limits, and the robot's loaded
-    ankle roll presses past its stop (MuJoCo's limits are soft). Position limits enforced over one control step
-    make the QP infeasible there within 0.5 s; over the 0.1 s horizon it stands throughout."""
+    ankle roll presses past its stop (MuJoCo's limits are soft). With position bounds that
+    pull such a joint back inside within one control step the QP turns infeasible and the
+    robot falls within a second; with today's bounds it stands throughout."""
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl").resample(50).slice(100, 190)
     traj = rollout(QPController(), motion)
     assert traj.elr == 1.0
@@ -193,5 +202,6 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data):
 
     assert (margin(motion.dof_pos).min(axis=0) < 0.015).all()
     assert margin(traj.achieved.dof_pos).min() < 0.0
-    one_step = rollout(QPController(QPConfig(limit_horizon=0.02)), motion)
-    assert one_step.fell and one_step.elr < 0.5
+    monkeypatch.setattr("wbc.controller.cons.joint_acceleration_bounds", _one_step_pullback_bounds)
+    before = rollout(QPController(), motion)
+    assert before.fell and before.elr < 0.5 and before.stats["qp_failures"] > 0

@@ -52,16 +52,21 @@ def joint_acceleration_bounds(
     Velocity: ``|dq + qdd dt| <= vmax`` over the control step ``dt``. Position: ``qdd`` held
     for ``horizon`` (default ``dt``) keeps ``q + dq T + qdd T^2 / 2`` inside the limits.
 
-    The horizon matters at a mechanical stop. MuJoCo's soft joint limits let a loaded
-    joint sit a few mrad past its range; over one 20 ms step that becomes a demand of
-    tens of rad/s^2 back inside (5 mrad: 25 rad/s^2), which together with rigid feet and
-    friction cones makes a wide stance with both ankle rolls on their stops infeasible.
-    Over 0.1 s the same 5 mrad asks for 1 rad/s^2. Where the bounds still cross, they meet
-    at their midpoint.
+    Both choices are about a joint on its mechanical stop. MuJoCo's limits are soft: a
+    loaded joint sits a few mrad past its range, held by the stop's reaction, which the QP
+    does not model. A position bound on that side would demand an acceleration back
+    inside (5 mrad over one 20 ms step: 25 rad/s^2), which with rigid feet and friction
+    cones makes a wide stance with the ankle rolls on their stops infeasible. So past a
+    limit only the velocity bound applies on that side, and approaching one, the joint
+    brakes over ``horizon`` rather than within a step. Where the bounds still cross, they
+    meet at their midpoint.
     """
     horizon = dt if horizon is None else horizon
-    ub = np.minimum(2.0 * (upper - q - dq * horizon) / horizon**2, (vmax - dq) / dt)
-    lb = np.maximum(2.0 * (lower - q - dq * horizon) / horizon**2, (-vmax - dq) / dt)
+    v_ub, v_lb = (vmax - dq) / dt, (-vmax - dq) / dt
+    p_ub = 2.0 * (upper - q - dq * horizon) / horizon**2
+    p_lb = 2.0 * (lower - q - dq * horizon) / horizon**2
+    ub = np.where(q > upper, v_ub, np.minimum(p_ub, v_ub))
+    lb = np.where(q < lower, v_lb, np.maximum(p_lb, v_lb))
     bad = lb > ub
     mid = 0.5 * (lb + ub)
     return np.where(bad, mid, lb), np.where(bad, mid, ub)
