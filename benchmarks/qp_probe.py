@@ -1,7 +1,8 @@
-"""``python -m benchmarks.qp_probe MOTION [--set KEY=VALUE ...] [--seeds N] [--trace A:B] [--grid KEY=V1,V2 ...]``.
+"""``python -m benchmarks.qp_probe MOTION [MOTION ...] [--set KEY=VALUE ...] [--seeds N] [--workers N] [--trace A:B] [--grid KEY=V1,V2 ...]``.
 
-The QP controller on one motion with ``QPConfig`` fields overridden: ELR, E_mpbpe and the
-controller's counters per seed (initial joint noise 0.02 rad). ``--trace A:B`` also prints,
+The QP controller on motions (names, files or folders) with ``QPConfig`` fields
+overridden: ELR, E_mpbpe and the controller's counters per seed (initial joint noise
+0.02 rad), then per motion the mean ELR, the ELR per seed and the mean E_mpbpe. ``--trace A:B`` also prints,
 for seed 0 and every third control step in [A, B), what decides a fall: the reference's
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
@@ -108,54 +109,84 @@ def _trace(motion, config, start: int, stop: int) -> None:
             break
 
 
-def main(argv: list[str] | None = None) -> int:
+def _rollout_job(job: tuple[str, dict, int]) -> tuple[float, float, dict]:
     from motion.io import load_motion
     from motion.metrics import tracking_metrics
     from sim.rollout import rollout
     from wbc.controller import QPConfig, QPController
 
+    motion_arg, overrides, seed = job
+    traj = rollout(
+        QPController(QPConfig(**overrides)), load_motion(motion_arg), seed=seed, init_dof_noise=0.02
+    )
+    error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
+    return traj.elr, error, traj.stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.bench import expand_motions
+    from motion.io import load_motion
+    from wbc.controller import QPConfig
+
     parser = argparse.ArgumentParser(prog="python -m benchmarks.qp_probe", description=__doc__)
-    parser.add_argument("motion")
+    parser.add_argument("motions", nargs="+", help="names, files or folders")
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="QPConfig overrides")
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--trace", help="START:STOP control steps to trace (seed 0, no noise)")
+    parser.add_argument("--workers", type=int, default=1, help="rollouts in parallel processes")
+    parser.add_argument("--trace", help="START:STOP control steps to trace (first motion, seed 0, no noise)")
     parser.add_argument(
         "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="QPConfig values to combine"
     )
     args = parser.parse_args(argv)
-    motion = load_motion(args.motion)
+    motions = expand_motions(args.motions)
     base = _parse_overrides(args.set)
+    pool = None
+    if args.workers > 1:
+        import multiprocessing
 
-    def run(config: QPConfig, verbose: bool) -> list[tuple[float, float]]:
-        out = []
-        for seed in range(args.seeds):
-            traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
-            error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
-            out.append((traj.elr, error))
+        pool = multiprocessing.get_context("spawn").Pool(args.workers)
+
+    def run(overrides: dict, verbose: bool) -> dict[str, list[tuple[float, float]]]:
+        jobs = [(m, overrides, seed) for m in motions for seed in range(args.seeds)]
+        results = pool.map(_rollout_job, jobs) if pool else [_rollout_job(j) for j in jobs]
+        out: dict[str, list[tuple[float, float]]] = {}
+        for (motion_arg, _, seed), (elr, error, stats) in zip(jobs, results, strict=True):
+            out.setdefault(motion_arg, []).append((elr, error))
             if verbose:
-                print(f"seed {seed}: ELR {traj.elr:.2f}  E_mpbpe {error:.1f} mm  {traj.stats}")
+                print(f"{_label(motion_arg)} seed {seed}: ELR {elr:.2f}  E_mpbpe {error:.1f} mm  {stats}")
         return out
 
-    config = QPConfig(**base)
-    if args.grid:
-        keys = [item.partition("=")[0] for item in args.grid]
-        values = [item.partition("=")[2].split(",") for item in args.grid]
-        print(f"{' '.join(keys)} | ELR per seed | E_mpbpe per seed (mm) | mean ELR | mean E_mpbpe")
-        for combo in itertools.product(*values):
-            overrides = _parse_overrides([f"{k}={v}" for k, v in zip(keys, combo, strict=True)])
-            rows = run(QPConfig(**{**base, **overrides}), verbose=False)
-            elr, err = np.array(rows).T
-            print(
-                f"{' '.join(combo)} | {' '.join(f'{e:.2f}' for e in elr)} | {' '.join(f'{e:.1f}' for e in err)}"
-                f" | {elr.mean():.2f} | {err.mean():.1f}",
-                flush=True,
+    def summary(rows: dict[str, list[tuple[float, float]]]) -> str:
+        cells = []
+        for motion_arg, per_seed in rows.items():
+            elr, err = np.array(per_seed).T
+            cells.append(
+                f"{_label(motion_arg)} ELR {elr.mean():.2f} [{' '.join(f'{e:.2f}' for e in elr)}]"
+                f" E_mpbpe {err.mean():.1f}"
             )
-    else:
-        run(config, verbose=True)
+        return " | ".join(cells)
+
+    try:
+        if args.grid:
+            keys = [item.partition("=")[0] for item in args.grid]
+            values = [item.partition("=")[2].split(",") for item in args.grid]
+            print(f"{' '.join(keys)} | per motion: mean ELR [per seed] mean E_mpbpe (mm)")
+            for combo in itertools.product(*values):
+                overrides = _parse_overrides([f"{k}={v}" for k, v in zip(keys, combo, strict=True)])
+                print(f"{' '.join(combo)} | {summary(run({**base, **overrides}, verbose=False))}", flush=True)
+        else:
+            print(summary(run(base, verbose=True)))
+    finally:
+        if pool:
+            pool.close()
     if args.trace:
         start, _, stop = args.trace.partition(":")
-        _trace(motion, config, int(start), int(stop))
+        _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop))
     return 0
+
+
+def _label(motion_arg: str) -> str:
+    return motion_arg.rsplit("/", 1)[-1].removesuffix(".pkl").removesuffix(".npz")
 
 
 if __name__ == "__main__":

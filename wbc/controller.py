@@ -56,7 +56,9 @@ class QPConfig:
     pelvis_weight: float = 10.0
     torso_weight: float = 5.0
     orientation_kp: float = 150.0
-    angular_momentum_weight: float = 1.0  # 0 disables the centroidal angular-momentum task
+    # >0 adds a task damping the centroidal angular momentum towards zero; that fights the
+    # reference's own momentum (off: Horse-stance_pose ELR 0.69 -> 0.89 over 10 seeds)
+    angular_momentum_weight: float = 0.0
     angular_momentum_kd: float = 10.0
     swing_weight: float = 20.0
     swing_kp: float = 300.0
