@@ -179,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if pool:
             pool.close()
+            pool.join()
     if args.trace:
         start, _, stop = args.trace.partition(":")
         _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop))
