@@ -36,11 +36,12 @@ class PolicyController:
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
         self.name = ("residual:" if self.residual else "rl:") + str(path)
+        self.base_qp = str(ckpt.get("base_qp", ""))
         self.qp = None
         if self.residual:
-            from wbc.controller import QPController
+            from wbc.controller import QPController, qp_config_from_json
 
-            self.qp = QPController()
+            self.qp = QPController(qp_config_from_json(self.base_qp))
 
     def _actor(self, obs: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -93,6 +94,8 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
             "sigma",
         )
     }
+    if ckpt.get("base_qp"):
+        slim["base_qp"] = ckpt["base_qp"]
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(slim, out)
@@ -119,9 +122,9 @@ class OnnxActorController(PolicyController):
         self.name = f"onnx:{path}"
         self.qp = None
         if self.residual:
-            from wbc.controller import QPController
+            from wbc.controller import QPController, qp_config_from_json
 
-            self.qp = QPController()
+            self.qp = QPController(qp_config_from_json(layout.get("base_qp")))
 
     def _actor(self, obs: np.ndarray) -> np.ndarray:
         return self.session.run(None, {"actor_obs": obs[None]})[0][0].astype(float)
@@ -162,5 +165,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
         "action_clip": ACTION_CLIP,
         "observation": [{"name": n, "size": k} for n, k in actor_layout(controller.history)],
     }
+    if controller.base_qp:
+        layout["base_qp"] = controller.base_qp
     out.with_suffix(".json").write_text(json.dumps(layout, indent=1))
     return out

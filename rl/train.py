@@ -85,10 +85,19 @@ class Runner:
                 "critic_dim": self.env.critic_dim,
                 "num_terms": self.env.num_terms,
                 "config": json.dumps(asdict(self.config), default=str),
+                "base_qp": self._base_qp_record(),
             },
             path,
         )
         return path
+
+    def _base_qp_record(self) -> str:
+        """The residual's base QP configuration, so evaluation rebuilds the same base."""
+        if not self.config.residual:
+            return ""
+        from wbc.controller import qp_config_json
+
+        return qp_config_json(self.env.qp[0].config)
 
     def load(self, path: Path) -> None:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)

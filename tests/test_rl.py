@@ -283,3 +283,31 @@ def test_root_frame_body_rewards_ignore_a_whole_body_shift():
     assert root["body_pos_lower"][0] == pytest.approx(0.0, abs=1e-15)
     with pytest.raises(ValueError, match="body_pos_frame"):
         R.tracking_errors(s, upper, ~upper, feet, "pelvis")
+
+
+def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
+    """A residual run records its base QP's configuration; the exported policy rebuilds
+    that base (not today's defaults), and a record with unknown fields is refused."""
+    import json
+
+    from rl.policy import PolicyController, export_policy
+    from rl.train import Runner, TrainConfig
+    from wbc.controller import QPConfig, qp_config_from_json, qp_config_json
+
+    out = tmp_path / "run"
+    Runner(
+        TrainConfig(motion="slow_squat", num_envs=1, steps_per_env=4, max_steps=4, residual=True), out
+    ).train(progress=False)
+    ckpt = torch.load(out / "model.pt", weights_only=True)
+    assert ckpt["base_qp"] == qp_config_json(QPConfig(backend="daqp"))
+    slim = export_policy(out, tmp_path / "slim.pt")
+    assert PolicyController(slim).qp.config == QPConfig(backend="daqp")
+    changed = torch.load(slim, weights_only=True)
+    changed["base_qp"] = qp_config_json(QPConfig(backend="daqp", com_weight=33.0))
+    torch.save(changed, tmp_path / "changed.pt")
+    assert PolicyController(tmp_path / "changed.pt").qp.config.com_weight == 33.0
+    del changed["base_qp"]  # checkpoints from before the record: today's defaults
+    torch.save(changed, tmp_path / "old.pt")
+    assert PolicyController(tmp_path / "old.pt").qp.config == QPConfig()
+    with pytest.raises(ValueError, match="no_such_field"):
+        qp_config_from_json(json.dumps({"no_such_field": 1.0}))

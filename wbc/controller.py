@@ -15,6 +15,8 @@ in ``stats``; the torque sent is always finite and inside the effort limits.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import time
 from dataclasses import dataclass, field
 
@@ -68,6 +70,24 @@ class QPConfig:
     impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
     sole_margin: float = 0.01  # shrink the foot box for the QP's corners [m]
     timing: bool = False
+
+
+def qp_config_from_json(record: str | None) -> QPConfig:
+    """The ``QPConfig`` a residual checkpoint recorded for its base controller (JSON of
+    its fields, backend included); today's defaults where it recorded none. Fields this
+    version does not know are an error: the base would silently differ from training."""
+    if not record:
+        return QPConfig()
+    fields = json.loads(record)
+    known = {f.name for f in dataclasses.fields(QPConfig)}
+    unknown = sorted(set(fields) - known)
+    if unknown:
+        raise ValueError(f"recorded QP config has fields this version lacks: {unknown}")
+    return QPConfig(**fields)
+
+
+def qp_config_json(config: QPConfig) -> str:
+    return json.dumps(dataclasses.asdict(config), sort_keys=True)
 
 
 @dataclass
