@@ -169,6 +169,8 @@ COMMITTED = {  # results/rl run -> the motion it was trained on
     "residual_horse_stance_root": "pbhc_motions/Horse-stance_pose.pkl",
     "residual_human_squat_root_nodr": "human_squat",
     "residual_horse_stance_root_nodr": "pbhc_motions/Horse-stance_pose.pkl",
+    "residual_hooks_root_nodr": "pbhc_motions/Hooks_punch.pkl",
+    "residual_horse_stance_root_nodr_qp2": "pbhc_motions/Horse-stance_pose.pkl",
 }
 
 
