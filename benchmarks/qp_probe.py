@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import itertools
 import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         for (motion_arg, _, seed), (elr, error, stats) in zip(jobs, results, strict=True):
             out.setdefault(motion_arg, []).append((elr, error))
             if verbose:
-                print(f"{_label(motion_arg)} seed {seed}: ELR {elr:.2f}  E_mpbpe {error:.1f} mm  {stats}")
+                print(f"{Path(motion_arg).stem} seed {seed}: ELR {elr:.2f}  E_mpbpe {error:.1f} mm  {stats}")
         return out
 
     def summary(rows: dict[str, list[tuple[float, float]]]) -> str:
@@ -161,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         for motion_arg, per_seed in rows.items():
             elr, err = np.array(per_seed).T
             cells.append(
-                f"{_label(motion_arg)} ELR {elr.mean():.2f} [{' '.join(f'{e:.2f}' for e in elr)}]"
+                f"{Path(motion_arg).stem} ELR {elr.mean():.2f} [{' '.join(f'{e:.2f}' for e in elr)}]"
                 f" E_mpbpe {err.mean():.1f}"
             )
         return " | ".join(cells)
@@ -184,10 +185,6 @@ def main(argv: list[str] | None = None) -> int:
         start, _, stop = args.trace.partition(":")
         _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop))
     return 0
-
-
-def _label(motion_arg: str) -> str:
-    return motion_arg.rsplit("/", 1)[-1].removesuffix(".pkl").removesuffix(".npz")
 
 
 if __name__ == "__main__":

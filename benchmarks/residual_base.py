@@ -1,15 +1,16 @@
 """``python -m benchmarks.residual_base CKPT MOTION [--seeds N] [--backends B ...]``.
 
-A residual policy trains over the env's QP (daqp backend) and ``residual:CKPT`` evaluates
-it over ``QPController()`` (ProxQP). This runs the same checkpoint over each QP backend
-and prints ELR and E_mpbpe per seed (initial joint noise 0.02 rad), to show how much the
-base's solver changes the result.
+A residual policy trains over the env's QP (daqp backend); ``residual:CKPT`` rebuilds the
+base it recorded (checkpoints without the record: today's defaults, ProxQP). This runs the
+same checkpoint over that base with each QP backend in turn and prints ELR and E_mpbpe per
+seed (initial joint noise 0.02 rad), to show how much the base's solver changes the result.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -17,7 +18,7 @@ def main(argv: list[str] | None = None) -> int:
     from motion.metrics import tracking_metrics
     from rl.policy import PolicyController
     from sim.rollout import rollout
-    from wbc.controller import QPConfig, QPController
+    from wbc.controller import QPController
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks.residual_base", description=__doc__)
     parser.add_argument("checkpoint")
@@ -26,13 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backends", nargs="+", default=["proxqp", "daqp"])
     args = parser.parse_args(argv)
     motion = load_motion(args.motion)
+    controller = PolicyController(args.checkpoint)
+    if controller.qp is None:
+        raise SystemExit(f"{args.checkpoint} is not a residual policy")
+    base = controller.qp.config
     for backend in args.backends:
         rows = []
         for seed in range(args.seeds):
-            controller = PolicyController(args.checkpoint)
-            if controller.qp is None:
-                raise SystemExit(f"{args.checkpoint} is not a residual policy")
-            controller.qp = QPController(QPConfig(backend=backend))
+            controller.qp = QPController(replace(base, backend=backend))
             traj = rollout(controller, motion, seed=seed, init_dof_noise=0.02)
             error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
             rows.append(f"ELR {traj.elr:.3f} E_mpbpe {error:.2f} mm")

@@ -120,11 +120,12 @@ class OnnxActorController(PolicyController):
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
         self.name = f"onnx:{path}"
+        self.base_qp = str(layout.get("base_qp", ""))
         self.qp = None
         if self.residual:
             from wbc.controller import QPController, qp_config_from_json
 
-            self.qp = QPController(qp_config_from_json(layout.get("base_qp")))
+            self.qp = QPController(qp_config_from_json(self.base_qp))
 
     def _actor(self, obs: np.ndarray) -> np.ndarray:
         return self.session.run(None, {"actor_obs": obs[None]})[0][0].astype(float)
