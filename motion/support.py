@@ -42,6 +42,16 @@ def signed_distance(point: np.ndarray, hull: np.ndarray) -> float:
     return float(np.linalg.norm(point - project(point, hull)))
 
 
+def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(normals, offsets)`` with ``normals @ p <= offsets`` exactly for points inside the
+    counter-clockwise polygon (outward normals, not normalised); None below 3 vertices."""
+    if len(hull) < 3:
+        return None
+    edges = np.roll(hull, -1, axis=0) - hull
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    return normals, np.einsum("ij,ij->i", normals, hull)
+
+
 def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
     """The closest point of the polygon to ``point`` (itself when inside)."""
     if len(hull) == 1:

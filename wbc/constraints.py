@@ -21,15 +21,23 @@ from wbc.dynamics import DynamicsState
 CORNERS_PER_FOOT = 4
 
 
+# row i: the 3x3 cross-product matrix [e_i]_x, flattened, so that [r]_x = (r @ _SKEW_BASIS)
+_SKEW_BASIS = np.array(
+    [
+        [0, 0, 0, 0, 0, -1, 0, 1, 0],
+        [0, 0, 1, 0, 0, 0, -1, 0, 0],
+        [0, -1, 0, 1, 0, 0, 0, 0, 0],
+    ],
+    dtype=float,
+)
+
+
 def contact_jacobian(dyn: DynamicsState, frame_id: int, corners_local: np.ndarray) -> np.ndarray:
     """Stacked linear Jacobians (3 K, nv) of the sole corners, world axes:
     ``J_c = J_v - [r]_x J_w`` with ``r`` the corner's world offset from the frame origin."""
     jac6 = dyn.frame_jacobian(frame_id)
-    offsets = corners_local @ dyn.frame_pose(frame_id).rotation.T  # (K, 3)
-    skews = np.zeros((len(offsets), 3, 3))
-    skews[:, 0, 1], skews[:, 0, 2] = -offsets[:, 2], offsets[:, 1]
-    skews[:, 1, 0], skews[:, 1, 2] = offsets[:, 2], -offsets[:, 0]
-    skews[:, 2, 0], skews[:, 2, 1] = -offsets[:, 1], offsets[:, 0]
+    offsets = corners_local @ dyn.frame_rotation(frame_id).T  # (K, 3)
+    skews = (offsets @ _SKEW_BASIS).reshape(-1, 3, 3)
     return (jac6[None, :3] - skews @ jac6[3:]).reshape(-1, jac6.shape[1])
 
 

@@ -126,6 +126,14 @@ def reference_from_motion(robot: RobotModel, motion: RobotMotion, frame_ids: lis
     return _Reference(qs, vs, acc, com, com_vel, com_acc, frames)
 
 
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as the equivalent slice: numpy then takes views, not copies."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 class QPController:
     name = "qp"
 
@@ -135,10 +143,15 @@ class QPController:
         cfg = self.robot.config
         self.nv = self.robot.model.nv
         self.num_dof = cfg.num_dof
-        self.dyn = DynamicsState(self.robot, with_centroidal=self.config.angular_momentum_weight > 0)
+        self._jv, self._jq = as_slice(self.robot.idx_v), as_slice(self.robot.idx_q)
         self.feet = [self.robot.frame_id(b) for b in cfg.feet_bodies]
         self.pelvis = self.robot.frame_id(cfg.root_body)
         self.torso = self.robot.frame_id(cfg.torso_body)
+        self.dyn = DynamicsState(
+            self.robot,
+            with_centroidal=self.config.angular_momentum_weight > 0,
+            frames=(*self.feet, self.pelvis, self.torso),
+        )
         soles = sole_points(self.robot, margin=self.config.sole_margin)
         self.corners = [soles[body] for body in cfg.feet_bodies]
         self.nf = len(self.feet) * cons.CORNERS_PER_FOOT * 3
@@ -155,11 +168,13 @@ class QPController:
             )
         diag_f = np.arange(self.nv, self.n)
         self.problem.H[diag_f, diag_f] = self.config.force_regularisation
-        self._diag_q = np.arange(self.nv)
+        self._H_qq = self.problem.H[: self.nv, : self.nv]  # views the assembly writes into
+        self._H_qq_diagonal = self.problem.H.reshape(-1)[:: self.n + 1][: self.nv]
+        self._g_q = self.problem.g[: self.nv]
         self._jc_all = np.zeros((self.nf, self.nv))
 
         c = self.config
-        self.posture = PostureTask(self.robot.idx_v, self.robot.idx_q, c.posture_weight, c.posture_kp)
+        self.posture = PostureTask(self._jv, self._jq, c.posture_weight, c.posture_kp, num_joints=cfg.num_dof)
         self.posture.joint_weights[:12] = c.leg_posture_scale  # config order: 12 leg joints first
         self.com_task = ComTask(c.com_weight, c.com_kp)
         self.pelvis_task = OrientationTask(self.pelvis, "pelvis", c.pelvis_weight, c.orientation_kp)
@@ -203,6 +218,7 @@ class QPController:
         self._dyn_for_targets = None
         self._polygon_key: tuple | None = None
         self._polygon = np.zeros((0, 2))
+        self._halfplanes = None
         self.solver.reset_warm_start()
         self.stats = {
             "steps": 0,
@@ -281,25 +297,28 @@ class QPController:
     def _support_polygon(self, dyn: DynamicsState, feet: list[int]) -> np.ndarray:
         corners = []
         for i in feet:
-            pose = dyn.frame_pose(self.feet[i])
-            corners.append((self.corners[i] @ pose.rotation.T + pose.translation)[:, :2])
+            corners.append(self._corner_positions(dyn, i)[:, :2])
         return support.shrink(support.convex_hull(np.vstack(corners)), self.config.support_margin)
 
     def _com_over(self, dyn: DynamicsState, feet: list[int]) -> bool:
         return support.signed_distance(dyn.com[:2], self._support_polygon(dyn, feet)) <= 0.0
 
+    def _corner_positions(self, dyn: DynamicsState, foot: int) -> np.ndarray:
+        frame = self.feet[foot]
+        return self.corners[foot] @ dyn.frame_rotation(frame).T + dyn.frame_position(frame)
+
     def _corner_heights(self, dyn: DynamicsState, foot: int) -> np.ndarray:
-        pose = dyn.frame_pose(self.feet[foot])
-        return (self.corners[foot] @ pose.rotation.T + pose.translation)[:, 2]
+        frame = self.feet[foot]
+        return self.corners[foot] @ dyn.frame_rotation(frame)[2] + dyn.frame_position(frame)[2]
 
     # ------------------------------------------------------------------ targets
     def _set_targets(self, k: int, levels: np.ndarray) -> None:
         ref = self.ref
         k = min(k, len(ref.q) - 1)
         p = self.posture.target
-        p.pos = ref.q[k][self.robot.idx_q]
-        p.vel = ref.v[k][self.robot.idx_v]
-        p.acc = ref.a[k][self.robot.idx_v]
+        p.pos = ref.q[k, self._jq]
+        p.vel = ref.v[k, self._jv]
+        p.acc = ref.a[k, self._jv]
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
         # Keep the CoM target over the feet that will still stand a preview horizon ahead.
@@ -310,10 +329,13 @@ class QPController:
             key = tuple(staying)
             if self._polygon_key != key or self.stats["steps"] % 10 == 0:
                 self._polygon = self._support_polygon(self._dyn_for_targets, staying)
+                self._halfplanes = support.halfplanes(self._polygon)
                 self._polygon_key = key
-            polygon = self._polygon
-            projected = support.project(c.pos[:2], polygon)
-            if np.linalg.norm(projected - c.pos[:2]) > 1e-9:
+            inside = self._halfplanes is not None and bool(
+                np.all(self._halfplanes[0] @ c.pos[:2] <= self._halfplanes[1])
+            )
+            projected = c.pos[:2] if inside else support.project(c.pos[:2], self._polygon)
+            if not inside and np.linalg.norm(projected - c.pos[:2]) > 1e-9:
                 c.pos[:2] = projected
                 c.vel[:2] = 0.0
                 c.acc[:2] = 0.0
@@ -342,9 +364,9 @@ class QPController:
                 rows.append(w * jac)
                 targets.append(w * a_star)
         jac_all, a_all = np.vstack(rows), np.concatenate(targets)
-        p.H[:nv, :nv] = jac_all.T @ jac_all
-        p.H[self._diag_q, self._diag_q] += c.qdd_regularisation
-        p.g[:nv] = -jac_all.T @ a_all
+        np.matmul(jac_all.T, jac_all, out=self._H_qq)
+        self._H_qq_diagonal += c.qdd_regularisation
+        np.matmul(jac_all.T, -a_all, out=self._g_q)
 
         mass, nle = dyn.mass_matrix, dyn.nle
         p.A[:, :] = 0.0
@@ -369,10 +391,10 @@ class QPController:
         p.A[:6, nv:] = -jc_all[:, :6].T
 
         # bounds: joint accelerations from position/velocity limits; corner forces
-        idx_v = self.robot.idx_v
+        idx_v = self._jv
         cfg = self.robot.config
         lb, ub = cons.joint_acceleration_bounds(
-            dyn.q[self.robot.idx_q],
+            dyn.q[self._jq],
             dyn.v[idx_v],
             cfg.dof_lower,
             cfg.dof_upper,
@@ -400,7 +422,7 @@ class QPController:
         return p
 
     def _torque(self, dyn: DynamicsState, qdd: np.ndarray, forces: np.ndarray) -> np.ndarray:
-        idx_v = self.robot.idx_v
+        idx_v = self._jv
         return dyn.mass_matrix[idx_v] @ qdd + dyn.nle[idx_v] - self._jc_all[:, idx_v].T @ forces
 
     # ------------------------------------------------------------------ step
@@ -449,7 +471,7 @@ class QPController:
         self.last_levels = levels
         # joint impedance around the QP's prediction for the middle of the control period
         dt = self.dt
-        qdd_j = qdd[self.robot.idx_v]
+        qdd_j = qdd[self._jv]
         q_mid = state.dof_pos + state.dof_vel * dt / 2 + qdd_j * dt**2 / 8
         dq_mid = state.dof_vel + qdd_j * dt / 2
         return Command(q=q_mid, dq=dq_mid, kp=self.kp_imp, kd=self.kd_imp, tau=self.last_tau.copy())

@@ -39,25 +39,32 @@ class Task:
 
 
 class PostureTask(Task):
-    """Joint-space tracking of the reference joints (the 23 actuated DoF)."""
+    """Joint-space tracking of the reference joints (the 23 actuated DoF).
+
+    ``idx_v`` / ``idx_q`` pick the joints out of Pinocchio's ``v`` / ``q`` (index arrays or
+    slices). ``joint_weights`` scale each joint's row; set them before the first solve
+    (the weighted Jacobian is built once)."""
 
     name = "posture"
 
-    def __init__(self, idx_v: np.ndarray, idx_q: np.ndarray, weight=1.0, kp=100.0, kd=None):
+    def __init__(self, idx_v, idx_q, weight=1.0, kp=100.0, kd=None, num_joints: int | None = None):
         super().__init__(weight, kp, kd)
         self.idx_v, self.idx_q = idx_v, idx_q
-        self.jacobian = None
-        self.joint_weights = np.ones(len(idx_v))
+        count = num_joints if num_joints is not None else len(idx_v)
+        self.joint_weights = np.ones(count)
+        self._weighted_jacobian: np.ndarray | None = None
+        self._row_scale: np.ndarray | None = None
 
     def objective(self, dyn):
-        if self.jacobian is None:
-            self.jacobian = np.zeros((len(self.idx_v), dyn.model.nv))
-            self.jacobian[np.arange(len(self.idx_v)), self.idx_v] = 1.0
+        if self._weighted_jacobian is None:
+            self._row_scale = np.sqrt(self.joint_weights)
+            jac = np.zeros((len(self.joint_weights), dyn.model.nv))
+            jac[np.arange(len(self.joint_weights)), np.arange(dyn.model.nv)[self.idx_v]] = self._row_scale
+            self._weighted_jacobian = jac
         t = self.target
         q, v = dyn.q[self.idx_q], dyn.v[self.idx_v]
         a_star = t.acc + self.kp * (t.pos - q) + self.kd * (t.vel - v)
-        w = np.sqrt(self.joint_weights)[:, None]
-        return w * self.jacobian, w[:, 0] * a_star
+        return self._weighted_jacobian, self._row_scale * a_star
 
 
 class OrientationTask(Task):
@@ -69,7 +76,7 @@ class OrientationTask(Task):
 
     def objective(self, dyn):
         t = self.target
-        rot = dyn.frame_pose(self.frame_id).rotation
+        rot = dyn.frame_rotation(self.frame_id)
         error = pin.log3(t.rot @ rot.T)
         omega = dyn.frame_velocity(self.frame_id)[3:]
         a_star = t.acc + self.kp * error + self.kd * (t.vel - omega) - dyn.frame_drift(self.frame_id)[3:]
@@ -85,8 +92,9 @@ class FramePoseTask(Task):
 
     def objective(self, dyn):
         t = self.target
-        pose = dyn.frame_pose(self.frame_id)
-        error = np.r_[t.pos - pose.translation, pin.log3(t.rot @ pose.rotation.T)]
+        error = np.empty(6)
+        error[:3] = t.pos - dyn.frame_position(self.frame_id)
+        error[3:] = pin.log3(t.rot @ dyn.frame_rotation(self.frame_id).T)
         a_star = t.acc + self.kp * error + self.kd * (t.vel - dyn.frame_velocity(self.frame_id))
         return dyn.frame_jacobian(self.frame_id), a_star - dyn.frame_drift(self.frame_id)
 
