@@ -3,7 +3,7 @@
 The QP controller on motions (names, files or folders) with ``QPConfig`` fields
 overridden: ELR, E_mpbpe and the controller's counters per seed (initial joint noise
 0.02 rad), then per motion the mean ELR, the ELR per seed and the mean E_mpbpe. ``--trace A:B`` also prints,
-for seed 0 and every third control step in [A, B), what decides a fall: the reference's
+for seed 0 without noise (``--trace-seed S``: seed S's initial joint noise) and every third control step in [A, B), what decides a fall: the reference's
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
 (from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
@@ -39,7 +39,7 @@ def _parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def _trace(motion, config, start: int, stop: int) -> None:
+def _trace(motion, config, start: int, stop: int, seed: int | None = None) -> None:
     from motion import support
     from motion.correct import sole_points
     from motion.feasibility import check_feasibility
@@ -54,10 +54,13 @@ def _trace(motion, config, start: int, stop: int) -> None:
     ref_feet = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos, feet)
     feasibility = check_feasibility(ref)
     corners = sole_points(robot)
+    noise = np.zeros(ref.dof_pos.shape[1])
+    if seed is not None:  # the rollouts' initial joint perturbation (sim.rollout)
+        noise = np.random.default_rng(seed).uniform(-0.02, 0.02, size=ref.dof_pos.shape[1])
     state = world.reset(
         ref.root_pos[0],
         ref.root_quat[0],
-        ref.dof_pos[0],
+        ref.dof_pos[0] + noise,
         ref.root_lin_vel[0],
         ref.root_ang_vel[0],
         ref.dof_vel[0],
@@ -136,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="rollouts in parallel processes")
     parser.add_argument("--trace", help="START:STOP control steps to trace (first motion, seed 0, no noise)")
     parser.add_argument(
+        "--trace-seed", type=int, help="trace with this seed's initial joint noise (as the rollouts draw it)"
+    )
+    parser.add_argument(
         "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="QPConfig values to combine"
     )
     args = parser.parse_args(argv)
@@ -183,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             pool.join()
     if args.trace:
         start, _, stop = args.trace.partition(":")
-        _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop))
+        _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop), args.trace_seed)
     return 0
 
 
