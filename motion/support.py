@@ -26,7 +26,10 @@ def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     d = hull - centre
     dist = np.linalg.norm(d, axis=1, keepdims=True)
     scale = np.clip((dist - margin) / np.maximum(dist, 1e-12), 0.0, 1.0)
-    return centre + d * scale
+    shrunk = centre + d * scale
+    # vertices that reached the centroid coincide: drop repeats, so no edge has zero length
+    distinct = np.linalg.norm(shrunk - np.roll(shrunk, 1, axis=0), axis=1) > 1e-12
+    return shrunk[distinct] if distinct.any() else shrunk[:1]
 
 
 def signed_distance(point: np.ndarray, hull: np.ndarray) -> float:

@@ -161,6 +161,20 @@ def test_support_polygon_projection():
     assert support.signed_distance(np.array([1.5, 0.5]), square) == pytest.approx(0.5)
 
 
+def test_shrink_past_the_centroid_keeps_a_valid_polygon():
+    """Vertices nearer the centroid than the margin collapse onto it. Two neighbours doing so
+    made a zero-length edge, whose NaN normal made ``signed_distance`` call inside points
+    outside; now repeats are dropped."""
+    pentagon = np.array([[-0.1, 0.0], [-0.002, -0.003], [0.002, -0.003], [0.1, 0.0], [0.0, 0.02]])
+    shrunk = support.shrink(pentagon, 0.01)
+    assert len(shrunk) == 4
+    assert (np.linalg.norm(np.roll(shrunk, -1, axis=0) - shrunk, axis=1) > 1e-9).all()
+    with np.errstate(all="raise"):
+        assert support.signed_distance(np.array([0.0, 0.005]), shrunk) < 0.0
+    tiny = np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]])
+    np.testing.assert_allclose(support.shrink(tiny, 0.05), [[0.005, 0.005]])
+
+
 def test_joint_limit_bounds_brake_over_their_horizon():
     """Held for the horizon, the bound acceleration ends exactly on the limit; a joint resting
     past its stop is only held to its velocity limit, not pulled back inside."""
