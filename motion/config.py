@@ -68,6 +68,7 @@ class RobotConfig:
     dof_upper: np.ndarray
     metric_bodies: tuple[str, ...]
     feet_bodies: tuple[str, ...]
+    hand_bodies: tuple[str, ...]
     fall_gravity_xy: float
     fall_min_pelvis_height: float
     physics_hz: int
@@ -142,6 +143,7 @@ def load_robot_config(path: str | None = None) -> RobotConfig:
         dof_upper=limits["upper"],
         metric_bodies=tuple(robot["metric_bodies"]),
         feet_bodies=tuple(robot["feet_bodies"]),
+        hand_bodies=tuple(robot["hand_bodies"]),
         fall_gravity_xy=float(raw["fall"]["gravity_xy"]),
         fall_min_pelvis_height=float(raw["fall"]["min_pelvis_height"]),
         physics_hz=int(sim["physics_hz"]),

@@ -219,3 +219,60 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
     monkeypatch.setattr("wbc.controller.cons.joint_acceleration_bounds", _one_step_pullback_bounds)
     before = rollout(QPController(), motion)
     assert before.fell and before.elr < 0.5 and before.stats["qp_failures"] > 0
+
+
+def test_relative_position_task_derivatives_match_finite_differences():
+    """The hand task's ``J_r v`` is the time derivative of ``r = R_a^T (p_f - p_a)`` and
+    ``J_r qdd + drift`` its second derivative, along a random motion of the floating base
+    and every joint (central differences, h = 1e-5; agreement ~1e-9)."""
+    import pinocchio as pin
+
+    from wbc.dynamics import DynamicsState
+    from wbc.tasks import RelativePositionTask
+
+    qp = QPController()
+    robot, model = qp.robot, qp.robot.model
+    hand, pelvis = robot.frame_id(robot.config.hand_bodies[0]), qp.pelvis
+    task = RelativePositionTask(hand, pelvis, "hand")
+    rng = np.random.default_rng(0)
+    q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+    q[:3] = [0.1, -0.2, 0.7]
+    q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).normalized().coeffs()
+    v, a = rng.normal(size=model.nv), rng.normal(size=model.nv)
+
+    def terms(q_, v_):
+        return task.terms(DynamicsState(robot, frames=(hand, pelvis)).compute(q_, v_))
+
+    h = 1e-5
+    r, r_dot, jac, drift = terms(q, v)
+    ahead = terms(pin.integrate(model, q, v * h + a * h * h / 2), v + a * h)
+    behind = terms(pin.integrate(model, q, -v * h + a * h * h / 2), v - a * h)
+    np.testing.assert_allclose(jac @ v, r_dot, atol=1e-12)
+    np.testing.assert_allclose((ahead[0] - behind[0]) / (2 * h), r_dot, atol=1e-7)
+    np.testing.assert_allclose((ahead[1] - behind[1]) / (2 * h), jac @ a + drift, atol=1e-6)
+    assert np.linalg.norm(drift) > 0.1  # the drift term is exercised, not zero
+
+
+def test_hand_task_holds_the_hands_without_arm_posture():
+    """With the arm joints' posture weight ~0, the hands follow horse_stance_punch's only
+    through the hand tasks (relative to the pelvis): mean error 3.9 mm against 13.7 mm
+    without them (measured)."""
+    motion = load_motion("horse_stance_punch").slice(0, 150)
+    errors = {}
+    for weight in (1e-9, 5.0):
+        qp = QPController(QPConfig(hand_weight=weight))
+        arms = [i for i, n in enumerate(qp.robot.config.joint_names) if "shoulder" in n or "elbow" in n]
+        qp.posture.joint_weights[arms] = 1e-4
+        task, error = qp.hand_tasks[0], []
+        original = qp.act
+
+        def act(state, t, qp=qp, task=task, error=error, original=original):
+            command = original(state, t)
+            error.append(np.linalg.norm(task.target.pos - task.terms(qp._dyn_for_targets)[0]))
+            return command
+
+        qp.act = act
+        traj = rollout(qp, motion)
+        assert not traj.fell
+        errors[weight] = float(np.mean(error))
+    assert errors[5.0] < 0.006 < 0.01 < errors[1e-9]

@@ -32,7 +32,16 @@ from sim.command import Command, State
 from wbc import constraints as cons
 from wbc.dynamics import DynamicsState, state_to_pinocchio
 from wbc.qp import INF, QPProblem, QPSolver
-from wbc.tasks import AngularMomentumTask, ComTask, FramePoseTask, OrientationTask, PostureTask, Task
+from wbc.tasks import (
+    AngularMomentumTask,
+    ComTask,
+    FramePoseTask,
+    OrientationTask,
+    PostureTask,
+    RelativePositionTask,
+    Task,
+    relative_position_terms,
+)
 
 
 @dataclass
@@ -62,6 +71,8 @@ class QPConfig:
     # reference's own momentum (off: Horse-stance_pose ELR 0.69 -> 0.89 over 10 seeds)
     angular_momentum_weight: float = 0.0
     angular_momentum_kd: float = 10.0
+    hand_weight: float = 0.0  # >0: track the hands' position relative to the pelvis
+    hand_kp: float = 100.0
     swing_weight: float = 20.0
     swing_kp: float = 300.0
     qdd_regularisation: float = 1e-5
@@ -102,6 +113,16 @@ class _Reference:
     com_acc: np.ndarray
     frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     # frame id -> (pos (T,3), rot (T,3,3), vel (T,6), acc (T,6)) in LOCAL_WORLD_ALIGNED
+
+    def relative(self, frame: int, anchor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position of ``frame`` in ``anchor``'s axes and its two derivatives, (T, 3) each."""
+        f, a = self.frames[frame], self.frames[anchor]
+        out = [
+            relative_position_terms(a[1][t], f[0][t], a[0][t], f[2][t], a[2][t], f[3][t], a[3][t])
+            for t in range(len(f[0]))
+        ]
+        r, r_dot, r_ddot = (np.array(part) for part in zip(*out, strict=True))
+        return r, r_dot, r_ddot
 
 
 def reference_from_motion(robot: RobotModel, motion: RobotMotion, frame_ids: list[int]) -> _Reference:
@@ -147,10 +168,11 @@ class QPController:
         self.feet = [self.robot.frame_id(b) for b in cfg.feet_bodies]
         self.pelvis = self.robot.frame_id(cfg.root_body)
         self.torso = self.robot.frame_id(cfg.torso_body)
+        self.hands = [self.robot.frame_id(b) for b in cfg.hand_bodies] if self.config.hand_weight > 0 else []
         self.dyn = DynamicsState(
             self.robot,
             with_centroidal=self.config.angular_momentum_weight > 0,
-            frames=(*self.feet, self.pelvis, self.torso),
+            frames=(*self.feet, self.pelvis, self.torso, *self.hands),
         )
         soles = sole_points(self.robot, margin=self.config.sole_margin)
         self.corners = [soles[body] for body in cfg.feet_bodies]
@@ -189,6 +211,11 @@ class QPController:
             self.torso_task,
             *self.swing_tasks,
         ]
+        self.hand_tasks = [
+            RelativePositionTask(f, self.pelvis, f"hand_{i}", c.hand_weight, c.hand_kp)
+            for i, f in enumerate(self.hands)
+        ]
+        self.tasks.extend(self.hand_tasks)
         if c.angular_momentum_weight > 0:
             self.tasks.append(AngularMomentumTask(c.angular_momentum_weight, c.angular_momentum_kd))
         self.kp_imp = cfg.kp * c.impedance_scale
@@ -206,7 +233,10 @@ class QPController:
         if getattr(self, "motion", None) is not motion:
             self.motion = motion
             self.dt = motion.dt
-            self.ref = reference_from_motion(self.robot, motion, [*self.feet, self.pelvis, self.torso])
+            self.ref = reference_from_motion(
+                self.robot, motion, [*self.feet, self.pelvis, self.torso, *self.hands]
+            )
+            self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
         self.contact_level = np.array(
             [1.0 if self.schedule[start_frame, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
@@ -343,6 +373,8 @@ class QPController:
         for task, frame in ((self.pelvis_task, self.pelvis), (self.torso_task, self.torso)):
             pos, rot, vel, acc = ref.frames[frame]
             task.target.rot, task.target.vel, task.target.acc = rot[k], vel[k, 3:], acc[k, 3:]
+        for task, (pos, vel, acc) in zip(self.hand_tasks, self._hand_refs, strict=True):
+            task.target.pos, task.target.vel, task.target.acc = pos[k], vel[k], acc[k]
         for i, task in enumerate(self.swing_tasks):
             pos, rot, vel, acc = ref.frames[self.feet[i]]
             task.target.pos, task.target.rot, task.target.vel, task.target.acc = (

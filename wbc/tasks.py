@@ -99,6 +99,70 @@ class FramePoseTask(Task):
         return dyn.frame_jacobian(self.frame_id), a_star - dyn.frame_drift(self.frame_id)
 
 
+def relative_position_terms(
+    rot_anchor: np.ndarray,
+    pos: np.ndarray,
+    pos_anchor: np.ndarray,
+    vel: np.ndarray,
+    vel_anchor: np.ndarray,
+    acc: np.ndarray,
+    acc_anchor: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``r = R_a^T (p_f - p_a)`` and its first two time derivatives, from world-aligned
+    spatial velocities ``(v, w)`` and classical accelerations ``(a, w')`` of both frames.
+
+    With ``d = p_f - p_a``: ``r' = R_a^T (d' + d x w)`` and
+    ``r'' = R_a^T (d'' + d x w' + d' x w - w x (d' + d x w))``."""
+    d = pos - pos_anchor
+    d_dot = vel[:3] - vel_anchor[:3]
+    omega = vel_anchor[3:]
+    rot_t = rot_anchor.T
+    r_dot_world = d_dot + np.cross(d, omega)
+    r_ddot_world = acc[:3] - acc_anchor[:3] + np.cross(d, acc_anchor[3:]) + np.cross(d_dot, omega)
+    r_ddot_world -= np.cross(omega, r_dot_world)
+    return rot_t @ d, rot_t @ r_dot_world, rot_t @ r_ddot_world
+
+
+class RelativePositionTask(Task):
+    """Position of a frame relative to an anchor frame, in the anchor's axes (hands relative
+    to the pelvis): ``r = R_a^T (p_f - p_a)``, 3 rows, target from
+    ``relative_position_terms`` of the reference.
+
+    ``r' = R_a^T (d' + d x w)`` is linear in ``v``: ``J_r = R_a^T (J_f - J_a + [d]x J_a,ang)``
+    (linear rows); the drift is ``r''`` at zero joint acceleration. Tracking the hands
+    relative to the pelvis follows the reference's arm motion without asking the whole
+    body to follow the reference's world position."""
+
+    def __init__(self, frame_id: int, anchor_id: int, name: str, weight=1.0, kp=100.0, kd=None):
+        super().__init__(weight, kp, kd)
+        self.frame_id, self.anchor_id, self.name = frame_id, anchor_id, name
+
+    def terms(self, dyn) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(r, r', J_r, drift)`` at the state of ``dyn``."""
+        f, a = self.frame_id, self.anchor_id
+        d = dyn.frame_position(f) - dyn.frame_position(a)
+        jac_a = dyn.frame_jacobian(a)
+        skew_d = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
+        rot_a = dyn.frame_rotation(a)
+        jac = rot_a.T @ (dyn.frame_jacobian(f)[:3] - jac_a[:3] + skew_d @ jac_a[3:])
+        r, r_dot, drift = relative_position_terms(
+            rot_a,
+            dyn.frame_position(f),
+            dyn.frame_position(a),
+            dyn.frame_velocity(f),
+            dyn.frame_velocity(a),
+            dyn.frame_drift(f),
+            dyn.frame_drift(a),
+        )
+        return r, r_dot, jac, drift
+
+    def objective(self, dyn):
+        t = self.target
+        r, r_dot, jac, drift = self.terms(dyn)
+        a_star = t.acc + self.kp * (t.pos - r) + self.kd * (t.vel - r_dot) - drift
+        return jac, a_star
+
+
 class ComTask(Task):
     """Centre-of-mass position (3 rows, or only x-y with ``axes``)."""
 
