@@ -3,21 +3,34 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull vertices of 2-D points (N, 2) (Qhull)."""
+    """Counter-clockwise hull vertices of 2-D points (N, 2), without collinear vertices
+    (Andrew's monotone chain: for the handful of sole corners a control step has, ~10x
+    cheaper than a Qhull call). Collinear points give the two extremes; one point itself."""
     pts = np.asarray(points, dtype=float)
     if len(pts) < 3:
         return pts
-    try:
-        return pts[ConvexHull(pts).vertices]  # 2-D hulls come counter-clockwise
-    except QhullError:  # collinear points: keep the two extremes
-        d = pts - pts.mean(axis=0)
-        axis = np.linalg.svd(d, full_matrices=False)[2][0]
-        s = d @ axis
-        return pts[[int(np.argmin(s)), int(np.argmax(s))]]
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    rows = pts[order].tolist()
+
+    def half(seq: list) -> list:
+        chain: list = []
+        for p in seq:
+            while len(chain) >= 2:
+                (ax, ay), (bx, by) = chain[-2], chain[-1]
+                if (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax) > 1e-15:
+                    break
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower, upper = half(rows), half(rows[::-1])
+    hull = lower[:-1] + upper[:-1]
+    if len(hull) < 3:  # all points on one line
+        return np.array([rows[0], rows[-1]]) if rows[0] != rows[-1] else np.array([rows[0]])
+    return np.array(hull)
 
 
 def shrink(hull: np.ndarray, margin: float) -> np.ndarray:

@@ -161,6 +161,23 @@ def test_support_polygon_projection():
     assert support.signed_distance(np.array([1.5, 0.5]), square) == pytest.approx(0.5)
 
 
+def test_convex_hull_agrees_with_qhull():
+    """The monotone-chain hull has Qhull's vertex set, counter-clockwise, on random point
+    sets including duplicates and collinear runs (rounded coordinates)."""
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(1)
+    for trial in range(300):
+        points = rng.normal(size=(int(rng.integers(3, 17)), 2))
+        if trial % 3 == 0:
+            points = np.round(points, 1)
+        ours = support.convex_hull(points)
+        assert {tuple(p) for p in ours} == {tuple(p) for p in points[ConvexHull(points).vertices]}
+        x, y = ours[:, 0], ours[:, 1]
+        assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # counter-clockwise
+    np.testing.assert_allclose(support.convex_hull(np.array([[0, 0], [1, 1], [2, 2.0]])), [[0, 0], [2, 2]])
+
+
 def test_shrink_past_the_centroid_keeps_a_valid_polygon():
     """Vertices nearer the centroid than the margin collapse onto it. Two neighbours doing so
     made a zero-length edge, whose NaN normal made ``signed_distance`` call inside points
