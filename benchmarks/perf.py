@@ -55,28 +55,43 @@ def measure(control_steps: int = 2000, repeats: int = 5) -> dict[str, float]:
     }
 
 
-def measure_qp(backends: list[str], motion_name: str = "front_kick", steps: int = 150) -> list[dict]:
+def measure_qp(
+    backends: list[str], motion_name: str = "front_kick", steps: int = 150, repeats: int = 1
+) -> list[dict]:
     """Per QP backend: median / p90 of one control step split into Pinocchio terms, QP
-    assembly and solve, and the real-time factor of the closed-loop rollout."""
+    assembly and solve, and the real-time factor of the closed-loop rollout (median over
+    rounds). One untimed rollout warms caches first; then ``repeats`` rounds run every
+    backend in turn, so slow spells of a shared machine fall on all of them alike, and the
+    step times of all rounds are pooled."""
     from motion.io import load_motion
     from sim.rollout import rollout
     from wbc.controller import QPConfig, QPController
 
     motion = load_motion(motion_name)
     motion = motion.slice(0, min(motion.num_frames, int(steps * motion.fps / 50) + 1))
+    rollout(QPController(QPConfig(backend=backends[0])), motion)
+    parts = {b: {"pinocchio": [], "assemble": [], "solve": []} for b in backends}
+    factors = {b: [] for b in backends}
+    fell = dict.fromkeys(backends, False)
+    for _ in range(repeats):
+        for backend in backends:
+            controller = QPController(QPConfig(backend=backend, timing=True))
+            start = time.perf_counter()
+            traj = rollout(controller, motion)
+            wall = time.perf_counter() - start
+            for key, values in controller._timing.items():
+                parts[backend][key].extend(values)
+            factors[backend].append((traj.achieved.num_frames - 1) / traj.achieved.fps / wall)
+            fell[backend] |= traj.fell
     rows = []
     for backend in backends:
-        controller = QPController(QPConfig(backend=backend, timing=True))
-        start = time.perf_counter()
-        traj = rollout(controller, motion)
-        wall = time.perf_counter() - start
-        parts = {k: 1e6 * np.array(v) for k, v in controller._timing.items()}
-        total = parts["pinocchio"] + parts["assemble"] + parts["solve"]
-        row = {"backend": backend, "fell": traj.fell, "steps": len(total)}
-        for key, values in (*parts.items(), ("step", total)):
+        timed = {k: 1e6 * np.array(v) for k, v in parts[backend].items()}
+        total = timed["pinocchio"] + timed["assemble"] + timed["solve"]
+        row = {"backend": backend, "fell": fell[backend], "steps": len(total), "rounds": repeats}
+        for key, values in (*timed.items(), ("step", total)):
             row[f"{key}_median_us"] = float(np.median(values))
             row[f"{key}_p90_us"] = float(np.percentile(values, 90))
-        row["realtime_factor"] = (traj.achieved.num_frames - 1) / traj.achieved.fps / wall
+        row["realtime_factor"] = float(np.median(factors[backend]))
         rows.append(row)
     return rows
 
@@ -220,10 +235,11 @@ def main(argv: list[str] | None = None) -> int:
             b for b in ("daqp", "osqp", "quadprog") if b in qpsolvers.available_solvers
         ]
         print(
-            "\nQP controller on front_kick, one control step [us] (median / p90); backend proxqp = ProxQP dense direct"
+            f"\nQP controller on front_kick, one control step [us] (median / p90 over {args.repeats} rounds);"
+            " backend proxqp = ProxQP dense direct"
         )
         print(f"{'backend':<10}{'pinocchio':>16}{'assemble':>16}{'solve':>16}{'step':>16}{'RTF':>8}  fell")
-        for row in measure_qp(backends):
+        for row in measure_qp(backends, repeats=args.repeats):
             cells = "".join(
                 f"{row[f'{k}_median_us']:>8.0f} /{row[f'{k}_p90_us']:>6.0f}"
                 for k in ("pinocchio", "assemble", "solve", "step")
