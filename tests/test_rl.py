@@ -313,3 +313,8 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
     assert PolicyController(tmp_path / "old.pt").qp.config == QPConfig()
     with pytest.raises(ValueError, match="no_such_field"):
         qp_config_from_json(json.dumps({"no_such_field": 1.0}))
+    # a record from before a field existed gets the value that reproduces its controller
+    before = json.loads(qp_config_json(QPConfig(backend="daqp")))
+    del before["liftoff_capture_point"]
+    assert QPConfig().liftoff_capture_point
+    assert not qp_config_from_json(json.dumps(before)).liftoff_capture_point

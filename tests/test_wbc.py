@@ -293,3 +293,27 @@ def test_hand_task_holds_the_hands_without_arm_posture():
         assert not traj.fell
         errors[weight] = float(np.mean(error))
     assert errors[5.0] < 0.006 < 0.01 < errors[1e-9]
+
+
+def test_liftoff_waits_for_the_capture_point(standing):
+    """The lift-off check asks whether the capture point c + c'/w is over the staying foot:
+    a CoM over the foot but moving off it at 0.5 m/s is not balanced there, and a CoM
+    just outside but arriving is. The CoM-only check (the old rule) says the opposite."""
+    world = World()
+    state = world.reset(
+        standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0], np.zeros(3), np.zeros(3)
+    )
+    from wbc.dynamics import state_to_pinocchio
+
+    for capture in (True, False):
+        qp = QPController(QPConfig(liftoff_capture_point=capture))
+        dyn = qp.dyn.compute(*state_to_pinocchio(qp.robot, state))
+        polygon = qp._support_polygon(dyn, [0])
+        centre = polygon.mean(axis=0)
+        dyn.com = np.array([*centre, dyn.com[2]])
+        dyn.com_vel = np.array([0.0, 0.5, 0.0])  # +y: off the left foot's outer edge
+        assert qp._com_over(dyn, [0]) is not capture
+        outside = support.project(centre + [0.0, -1.0], polygon) + [0.0, -0.01]
+        dyn.com = np.array([*outside, dyn.com[2]])
+        dyn.com_vel = np.array([0.0, 0.1, 0.0])  # coming in from the inner side (xi 2.7 cm on)
+        assert qp._com_over(dyn, [0]) is capture

@@ -55,6 +55,10 @@ class QPConfig:
     stance_max_speed: float = 0.5  # reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and sole lower than this [m] may be scheduled as stance
     max_liftoff_delay: float = 0.5  # wait this long at most for the CoM to reach the stance foot [s]
+    # the lift-off waits for the capture point c + c'/w (w = sqrt(g / h)) to be over the
+    # staying feet, not the CoM: a CoM moving away from them is not yet balanced on them
+    # (10 seeds: Side_kick ELR 0.39 -> 0.46, Horse-stance_pose 0.89 -> 0.91)
+    liftoff_capture_point: bool = True
     support_preview: float = 0.4  # CoM target kept over the feet still standing this far ahead [s]
     com_in_support: bool = True  # project the CoM target into the upcoming support polygon
     support_margin: float = 0.005  # shrink the support polygon by this [m]
@@ -83,10 +87,17 @@ class QPConfig:
     timing: bool = False
 
 
+# Fields added after checkpoints began to record their base's config, with the value that
+# reproduces the controller from before each field existed.
+FIELDS_ADDED_LATER = {"liftoff_capture_point": False, "hand_weight": 0.0, "hand_kp": 100.0}
+
+
 def qp_config_from_json(record: str | None) -> QPConfig:
     """The ``QPConfig`` a residual checkpoint recorded for its base controller (JSON of
-    its fields, backend included); today's defaults where it recorded none. Fields this
-    version does not know are an error: the base would silently differ from training."""
+    its fields, backend included); today's defaults where it recorded none. A field the
+    record predates takes its value from before it existed (``FIELDS_ADDED_LATER``), so
+    the base is the one the policy was trained over. Fields this version does not know are
+    an error: the base would silently differ from training."""
     if not record:
         return QPConfig()
     fields = json.loads(record)
@@ -94,7 +105,7 @@ def qp_config_from_json(record: str | None) -> QPConfig:
     unknown = sorted(set(fields) - known)
     if unknown:
         raise ValueError(f"recorded QP config has fields this version lacks: {unknown}")
-    return QPConfig(**fields)
+    return QPConfig(**{**FIELDS_ADDED_LATER, **fields})
 
 
 def qp_config_json(config: QPConfig) -> str:
@@ -331,7 +342,12 @@ class QPController:
         return support.shrink(support.convex_hull(np.vstack(corners)), self.config.support_margin)
 
     def _com_over(self, dyn: DynamicsState, feet: list[int]) -> bool:
-        return support.signed_distance(dyn.com[:2], self._support_polygon(dyn, feet)) <= 0.0
+        point = dyn.com[:2]
+        if self.config.liftoff_capture_point:
+            ground = min(self._corner_heights(dyn, i).min() for i in feet)
+            omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))
+            point = point + dyn.com_vel[:2] / omega
+        return support.signed_distance(point, self._support_polygon(dyn, feet)) <= 0.0
 
     def _corner_positions(self, dyn: DynamicsState, foot: int) -> np.ndarray:
         frame = self.feet[foot]
