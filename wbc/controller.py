@@ -54,7 +54,7 @@ class QPConfig:
     kinematic_schedule: bool = True  # also require the reference foot to be slow and low
     stance_max_speed: float = 0.5  # reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and sole lower than this [m] may be scheduled as stance
-    max_liftoff_delay: float = 0.5  # wait this long at most for the CoM to reach the stance foot [s]
+    max_liftoff_delay: float = 0.5  # wait this long at most for the balance check below [s]
     # the lift-off waits for the capture point c + c'/w (w = sqrt(g / h)) to be over the
     # staying feet, not the CoM: a CoM moving away from them is not yet balanced on them
     # (10 seeds: Side_kick ELR 0.39 -> 0.46, Horse-stance_pose 0.89 -> 0.91)
@@ -300,7 +300,8 @@ class QPController:
           up over ``transition_time``;
         * lift-off: the bound ramps down over the ``transition_time`` before the scheduled
           lift-off; the lift-off waits (up to ``max_liftoff_delay``, at full bound) while the
-          centre of mass is not yet over the feet that stay.
+          capture point (``liftoff_capture_point``; else the centre of mass) is not yet
+          over the feet that stay.
         """
         mask = self.schedule
         last = self.motion.num_frames - 1
