@@ -7,7 +7,9 @@ for seed 0 without noise (``--trace-seed S``: seed S's initial joint noise) and 
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
 (from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
-the CoM to the left foot alone. ``--grid`` runs every combination of the listed
+the CoM to the left foot alone; with ``--trace-tasks`` also each task's cost at the
+applied solution and the CoM's horizontal acceleration asked for against delivered.
+``--grid`` runs every combination of the listed
 ``QPConfig`` values (on top of ``--set``) and prints one row per combination: ELR and
 E_mpbpe per seed and their means.
 """
@@ -39,7 +41,27 @@ def _parse_overrides(items: list[str]) -> dict:
     return out
 
 
-def _trace(motion, config, start: int, stop: int, seed: int | None = None) -> None:
+def task_costs(controller) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
+    """Each active task's cost ``w |J qdd - a*|^2`` at the solution just applied, and the CoM
+    task's horizontal acceleration asked for and the one the QP delivered."""
+    dyn, qdd = controller._dyn_for_targets, controller.last_qdd
+    costs = {}
+    for task in controller.tasks:
+        if task.active:
+            jac, a_star = task.objective(dyn)
+            residual = jac @ qdd - a_star
+            costs[task.name] = float(task.weight * residual @ residual)
+    jac, a_star = controller.com_task.objective(dyn)
+    return costs, a_star[:2], (jac @ qdd)[:2]
+
+
+def _task_line(controller) -> str:
+    costs, asked, got = task_costs(controller)
+    listed = ", ".join(f"{name} {cost:.0f}" for name, cost in costs.items())
+    return f"        task costs: {listed}; CoM xy acc asked {np.round(asked, 2)} got {np.round(got, 2)} m/s^2"
+
+
+def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks: bool = False) -> None:
     from motion import support
     from motion.correct import sole_points
     from motion.feasibility import check_feasibility
@@ -108,6 +130,8 @@ def _trace(motion, config, start: int, stop: int, seed: int | None = None) -> No
                 f" {1000 * support.signed_distance(com, both):6.0f} {1000 * support.signed_distance(cop, both):6.0f}"
                 f" {1000 * support.signed_distance(com, support.convex_hull(soles[0])):6.0f}  {events or ''}"
             )
+            if tasks:
+                print(_task_line(controller))
         if fell:
             print(f"fell at frame {k}")
             break
@@ -140,6 +164,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trace", help="START:STOP control steps to trace (first motion, seed 0, no noise)")
     parser.add_argument(
         "--trace-seed", type=int, help="trace with this seed's initial joint noise (as the rollouts draw it)"
+    )
+    parser.add_argument(
+        "--trace-tasks",
+        action="store_true",
+        help="also print each task's cost and the CoM acceleration asked for against the one delivered",
     )
     parser.add_argument(
         "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="QPConfig values to combine"
@@ -189,7 +218,14 @@ def main(argv: list[str] | None = None) -> int:
             pool.join()
     if args.trace:
         start, _, stop = args.trace.partition(":")
-        _trace(load_motion(motions[0]), QPConfig(**base), int(start), int(stop), args.trace_seed)
+        _trace(
+            load_motion(motions[0]),
+            QPConfig(**base),
+            int(start),
+            int(stop),
+            args.trace_seed,
+            args.trace_tasks,
+        )
     return 0
 
 
