@@ -317,3 +317,35 @@ def test_liftoff_waits_for_the_capture_point(standing):
         dyn.com = np.array([*outside, dyn.com[2]])
         dyn.com_vel = np.array([0.0, 0.1, 0.0])  # coming in from the inner side (xi 2.7 cm on)
         assert qp._com_over(dyn, [0]) is capture
+
+
+def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, standing):
+    """``stance_leg_hold``: a standing leg's posture target is its measured angles (the
+    task only damps it), the swing legs and the upper body keep the reference. With the CoM
+    weight x5 through steps, Horse-stance_pose seeds 6 and 9 finish the whole clip; the
+    default QP loses seed 6 at frame 161 after its first step (README)."""
+    qp = QPController(QPConfig(stance_leg_hold=True))
+    names = qp.robot.config.joint_names
+    for side, chain in zip(("left", "right"), qp._leg_joints, strict=True):
+        assert [names[j] for j in chain] == [
+            f"{side}_{part}_joint"
+            for part in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")
+        ]
+    world = World()
+    state = world.reset(
+        standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0] + 0.05, np.zeros(3), np.zeros(3)
+    )
+    qp.reset(standing, state)
+    qp.act(state, 0.0)
+    legs = np.concatenate(qp._leg_joints)
+    target = qp.posture.target
+    np.testing.assert_allclose(target.pos[legs], state.dof_pos[legs])
+    assert not target.vel[legs].any() and not target.acc[legs].any()
+    arms = [i for i, n in enumerate(names) if "shoulder" in n or "elbow" in n]
+    np.testing.assert_allclose(target.pos[arms], standing.dof_pos[0, arms])
+
+    motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
+    for seed in (6, 9):
+        config = QPConfig(stance_leg_hold=True, stepping_com_scale=5.0)
+        traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
+        assert traj.elr == 1.0, seed

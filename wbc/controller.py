@@ -65,6 +65,15 @@ class QPConfig:
     touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
     posture_weight: float = 1.0
     leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
+    # The reference's leg angles belong to its own feet; with the robot's feet elsewhere the
+    # posture task pulls on every leg acceleration and outweighs the CoM task (Hooks_punch:
+    # the CoM gets ~5 % of the acceleration it asks for). ``stance_leg_hold``: a standing
+    # leg's posture only damps it, so contacts, CoM and pelvis orientation place it; with
+    # ``stepping_com_scale`` 5 (CoM weight x5 while a foot swings or its lift-off waits)
+    # Horse-stance_pose finishes on 10 of 10 seeds, but Hooks_punch and Side_kick lose
+    # (README, "What limits the QP"), so both are off by default.
+    stance_leg_hold: bool = False
+    stepping_com_scale: float = 1.0
     posture_kp: float = 200.0
     com_weight: float = 20.0
     com_kp: float = 100.0
@@ -89,7 +98,13 @@ class QPConfig:
 
 # Fields added after checkpoints began to record their base's config, with the value that
 # reproduces the controller from before each field existed.
-FIELDS_ADDED_LATER = {"liftoff_capture_point": False, "hand_weight": 0.0, "hand_kp": 100.0}
+FIELDS_ADDED_LATER = {
+    "liftoff_capture_point": False,
+    "hand_weight": 0.0,
+    "hand_kp": 100.0,
+    "stance_leg_hold": False,
+    "stepping_com_scale": 1.0,
+}
 
 
 def qp_config_from_json(record: str | None) -> QPConfig:
@@ -209,6 +224,7 @@ class QPController:
         c = self.config
         self.posture = PostureTask(self._jv, self._jq, c.posture_weight, c.posture_kp, num_joints=cfg.num_dof)
         self.posture.joint_weights[:12] = c.leg_posture_scale  # config order: 12 leg joints first
+        self._leg_joints = [self._chain_joints(f) for f in self.feet]
         self.com_task = ComTask(c.com_weight, c.com_kp)
         self.pelvis_task = OrientationTask(self.pelvis, "pelvis", c.pelvis_weight, c.orientation_kp)
         self.torso_task = OrientationTask(self.torso, "torso", c.torso_weight, c.orientation_kp)
@@ -236,6 +252,18 @@ class QPController:
         self.last_forces = np.zeros((len(self.feet), cons.CORNERS_PER_FOOT, 3))
         self.last_qdd = np.zeros(self.nv)
         self.last_tau = np.zeros(self.num_dof)
+
+    def _chain_joints(self, frame_id: int) -> np.ndarray:
+        """Actuated joints (config order) between the floating base and a frame."""
+        model = self.robot.model
+        chain = set(model.supports[model.frames[frame_id].parentJoint].tolist())
+        joint_of_v = {
+            int(model.joints[j].idx_v): j for j in range(1, model.njoints) if model.joints[j].nv == 1
+        }
+        return np.array(
+            [d for d, iv in enumerate(np.asarray(self.robot.idx_v)) if joint_of_v.get(int(iv)) in chain],
+            dtype=int,
+        )
 
     # ------------------------------------------------------------------ episode
     def reset(self, motion: RobotMotion, state: State, start_frame: int = 0) -> None:
@@ -307,6 +335,7 @@ class QPController:
         last = self.motion.num_frames - 1
         k = min(k, last)
         levels = np.zeros(len(self.feet))
+        waited = False
         for i in range(len(self.feet)):
             scheduled = mask[k, i] >= 0.5
             delayed = False
@@ -316,6 +345,7 @@ class QPController:
                 if others and waiting and not self._com_over(dyn, others):
                     delayed = True
                     self._liftoff_wait[i] += 1
+                    waited = True
                     self.stats["liftoff_delay_steps"] += 1
             if not (scheduled or delayed):
                 self.contact_level[i] = 0.0
@@ -334,6 +364,8 @@ class QPController:
             ahead = mask[k : min(k + self._ramp_frames, last) + 1, i] < 0.5
             until_liftoff = int(np.argmax(ahead)) if ahead.any() else self._ramp_frames
             levels[i] = min(self.contact_level[i], max(until_liftoff, 1) / self._ramp_frames)
+        stepping = waited or bool((levels <= 0.0).any())
+        self.com_task.weight = self.config.com_weight * (self.config.stepping_com_scale if stepping else 1.0)
         return levels
 
     def _support_polygon(self, dyn: DynamicsState, feet: list[int]) -> np.ndarray:
@@ -366,6 +398,17 @@ class QPController:
         p.pos = ref.q[k, self._jq]
         p.vel = ref.v[k, self._jv]
         p.acc = ref.a[k, self._jv]
+        if self.config.stance_leg_hold and self._dyn_for_targets is not None:
+            dyn = self._dyn_for_targets
+            held = [self._leg_joints[i] for i in range(len(self.feet)) if levels[i] > 0.0]
+            if held:
+                joints = np.concatenate(held)
+                p.pos = p.pos.copy()
+                p.vel = p.vel.copy()
+                p.acc = p.acc.copy()
+                p.pos[joints] = dyn.q[self._jq][joints]
+                p.vel[joints] = 0.0
+                p.acc[joints] = 0.0
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
         # Keep the CoM target over the feet that will still stand a preview horizon ahead.
