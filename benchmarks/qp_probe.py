@@ -25,6 +25,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+INIT_DOF_NOISE = 0.02  # initial joint perturbation of every rollout [rad]
+
 
 def _parse_overrides(items: list[str]) -> dict:
     from wbc.controller import QPConfig
@@ -66,6 +68,7 @@ def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks
     from motion.correct import sole_points
     from motion.feasibility import check_feasibility
     from motion.robot import default_robot
+    from sim.rollout import initial_dof_noise
     from sim.world import World
     from wbc.controller import QPController
 
@@ -77,8 +80,8 @@ def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks
     feasibility = check_feasibility(ref)
     corners = sole_points(robot)
     noise = np.zeros(ref.dof_pos.shape[1])
-    if seed is not None:  # the rollouts' initial joint perturbation (sim.rollout)
-        noise = np.random.default_rng(seed).uniform(-0.02, 0.02, size=ref.dof_pos.shape[1])
+    if seed is not None:
+        noise = initial_dof_noise(seed, INIT_DOF_NOISE, ref.dof_pos.shape[1])
     state = world.reset(
         ref.root_pos[0],
         ref.root_quat[0],
@@ -145,7 +148,7 @@ def _rollout_job(job: tuple[str, dict, int]) -> tuple[float, float, dict]:
 
     motion_arg, overrides, seed = job
     traj = rollout(
-        QPController(QPConfig(**overrides)), load_motion(motion_arg), seed=seed, init_dof_noise=0.02
+        QPController(QPConfig(**overrides)), load_motion(motion_arg), seed=seed, init_dof_noise=INIT_DOF_NOISE
     )
     error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
     return traj.elr, error, traj.stats

@@ -50,6 +50,12 @@ class Trajectory:
         return self.achieved.num_frames / self.reference.num_frames
 
 
+def initial_dof_noise(seed: int, scale: float, num_dof: int) -> np.ndarray:
+    """The joint-position perturbation a rollout with ``seed`` starts from: uniform in
+    +-``scale`` rad per joint."""
+    return np.random.default_rng(seed).uniform(-scale, scale, size=num_dof)
+
+
 def rollout(
     controller: Controller,
     motion: RobotMotion,
@@ -68,8 +74,7 @@ def rollout(
     """
     world = world or World(world_config=world_config)
     reference = motion.resample(world.control_hz)
-    rng = np.random.default_rng(seed)
-    noise = rng.uniform(-init_dof_noise, init_dof_noise, size=reference.dof_pos.shape[1])
+    noise = initial_dof_noise(seed, init_dof_noise, reference.dof_pos.shape[1])
     state = world.reset(
         reference.root_pos[0],
         reference.root_quat[0],

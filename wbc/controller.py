@@ -223,8 +223,8 @@ class QPController:
 
         c = self.config
         self.posture = PostureTask(self._jv, self._jq, c.posture_weight, c.posture_kp, num_joints=cfg.num_dof)
-        self.posture.joint_weights[:12] = c.leg_posture_scale  # config order: 12 leg joints first
         self._leg_joints = [self._chain_joints(f) for f in self.feet]
+        self.posture.joint_weights[np.concatenate(self._leg_joints)] = c.leg_posture_scale
         self.com_task = ComTask(c.com_weight, c.com_kp)
         self.pelvis_task = OrientationTask(self.pelvis, "pelvis", c.pelvis_weight, c.orientation_kp)
         self.torso_task = OrientationTask(self.torso, "torso", c.torso_weight, c.orientation_kp)
@@ -254,16 +254,10 @@ class QPController:
         self.last_tau = np.zeros(self.num_dof)
 
     def _chain_joints(self, frame_id: int) -> np.ndarray:
-        """Actuated joints (config order) between the floating base and a frame."""
+        """Config indices of the actuated joints between the floating base and a frame."""
         model = self.robot.model
-        chain = set(model.supports[model.frames[frame_id].parentJoint].tolist())
-        joint_of_v = {
-            int(model.joints[j].idx_v): j for j in range(1, model.njoints) if model.joints[j].nv == 1
-        }
-        return np.array(
-            [d for d, iv in enumerate(np.asarray(self.robot.idx_v)) if joint_of_v.get(int(iv)) in chain],
-            dtype=int,
-        )
+        chain = {model.names[j] for j in model.supports[model.frames[frame_id].parentJoint]}
+        return np.array([i for i, name in enumerate(self.robot.joint_names) if name in chain], dtype=int)
 
     # ------------------------------------------------------------------ episode
     def reset(self, motion: RobotMotion, state: State, start_frame: int = 0) -> None:

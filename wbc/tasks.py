@@ -142,9 +142,8 @@ class RelativePositionTask(Task):
         f, a = self.frame_id, self.anchor_id
         d = dyn.frame_position(f) - dyn.frame_position(a)
         jac_a = dyn.frame_jacobian(a)
-        skew_d = np.array([[0.0, -d[2], d[1]], [d[2], 0.0, -d[0]], [-d[1], d[0], 0.0]])
         rot_a = dyn.frame_rotation(a)
-        jac = rot_a.T @ (dyn.frame_jacobian(f)[:3] - jac_a[:3] + skew_d @ jac_a[3:])
+        jac = rot_a.T @ (dyn.frame_jacobian(f)[:3] - jac_a[:3] + pin.skew(d) @ jac_a[3:])
         r, r_dot, drift = relative_position_terms(
             rot_a,
             dyn.frame_position(f),
