@@ -202,3 +202,29 @@ def test_zmp_filter_brings_a_swaying_stance_inside_the_support():
         filtered.root_pos, filtered.root_quat, filtered.dof_pos, robot.config.feet_bodies
     )
     assert np.abs(after - before).max() < 2e-3
+
+
+def test_inserted_steps_plant_the_feet_and_move_them_only_while_swinging():
+    """``benchmarks.reference_rewrites.insert_steps``: outside its windows each foot stands
+    still (< 1 mm/frame), inside one it travels to the reference foot's position at the
+    goal frame and clears the floor, and the contact mask is 0 exactly there."""
+    from benchmarks.reference_rewrites import insert_steps
+    from motion.robot import default_robot
+
+    motion = load_motion("horse_stance_punch").resample(50).slice(0, 80)
+    robot = default_robot()
+    feet = robot.config.feet_bodies
+
+    def foot_positions(m):
+        return robot.body_positions(m.root_pos, m.root_quat, m.dof_pos, feet)
+
+    before = foot_positions(motion)
+    stepped = insert_steps(motion, [(1, 20, 40, 60)])
+    after = foot_positions(stepped)
+    speed = np.linalg.norm(np.diff(after, axis=0), axis=-1)  # (T-1, 2) per frame
+    assert speed[:, 0].max() < 1e-3
+    assert speed[:19, 1].max() < 1e-3 and speed[40:, 1].max() < 1e-3
+    np.testing.assert_allclose(after[45, 1, :2], before[60, 1, :2], atol=0.01)
+    assert after[30, 1, 2] > after[0, 1, 2] + 0.02  # mid-swing it clears the floor (bump 5 cm, IK ~3)
+    assert (stepped.contact_mask[20:40, 1] == 0).all()
+    np.testing.assert_array_equal(stepped.contact_mask[40:, 1], motion.contact_mask[40:, 1])

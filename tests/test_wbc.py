@@ -272,8 +272,8 @@ def test_relative_position_task_derivatives_match_finite_differences():
 
 def test_hand_task_holds_the_hands_without_arm_posture():
     """With the arm joints' posture weight ~0, the hands follow horse_stance_punch's only
-    through the hand tasks (relative to the pelvis): mean error 3.9 mm against 13.7 mm
-    without them (measured)."""
+    through the hand tasks (relative to the pelvis): mean error under 6 mm with them,
+    over 10 mm without."""
     motion = load_motion("horse_stance_punch").slice(0, 150)
     errors = {}
     for weight in (1e-9, 5.0):
