@@ -45,12 +45,18 @@ def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     return shrunk[distinct] if distinct.any() else shrunk[:1]
 
 
+def _outward_normals(hull: np.ndarray) -> np.ndarray:
+    """Per edge ``v_i -> v_i+1`` of a counter-clockwise polygon, its outward normal (edge
+    length, not normalised)."""
+    edges = np.roll(hull, -1, axis=0) - hull
+    return np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+
+
 def signed_distance(point: np.ndarray, hull: np.ndarray) -> float:
     """Distance to the polygon boundary, negative inside (hull counter-clockwise)."""
     if len(hull) < 3:
         return float(np.linalg.norm(point - hull.mean(axis=0)))
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals = _outward_normals(hull)
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     outside = np.einsum("ij,ij->i", point - hull, normals)
     if outside.max() <= 0:
@@ -63,8 +69,7 @@ def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     counter-clockwise polygon (outward normals, not normalised); None below 3 vertices."""
     if len(hull) < 3:
         return None
-    edges = np.roll(hull, -1, axis=0) - hull
-    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals = _outward_normals(hull)
     return normals, np.einsum("ij,ij->i", normals, hull)
 
 
@@ -73,9 +78,7 @@ def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
     if len(hull) == 1:
         return hull[0].copy()
     if len(hull) >= 3:
-        edges = np.roll(hull, -1, axis=0) - hull
-        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-        if np.all(np.einsum("ij,ij->i", point - hull, normals) <= 0):
+        if np.all(np.einsum("ij,ij->i", point - hull, _outward_normals(hull)) <= 0):
             return point.copy()
     a = hull  # the closest point of every edge a -> b at once; the first of the nearest wins
     ab = np.roll(hull, -1, axis=0) - a
