@@ -3,7 +3,8 @@
 The QP controller on motions (names, files or folders) with ``QPConfig`` fields
 overridden: ELR, E_mpbpe and the controller's counters per seed (initial joint noise
 0.02 rad), then per motion the mean ELR, the ELR per seed and the mean E_mpbpe. ``--trace A:B`` also prints,
-for seed 0 without noise (``--trace-seed S``: seed S's initial joint noise) and every third control step in [A, B), what decides a fall: the reference's
+for seed 0 without noise (``--trace-seed S``: seed S's initial joint noise) and every third control step in [A, B)
+(``--trace-every N``: every N-th), what decides a fall: the reference's
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
 (from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
@@ -11,7 +12,8 @@ the CoM to the left foot alone; with ``--trace-tasks`` also each task's cost at 
 applied solution and the CoM's horizontal acceleration asked for against delivered.
 ``--grid`` runs every combination of the listed
 ``QPConfig`` values (on top of ``--set``) and prints one row per combination: ELR and
-E_mpbpe per seed and their means.
+E_mpbpe per seed and their means. ``--control-hz`` runs the world (and the QP) at another
+control rate than the robot config's 50 Hz.
 """
 
 from __future__ import annotations
@@ -63,16 +65,25 @@ def _task_line(controller) -> str:
     return f"        task costs: {listed}; CoM xy acc asked {np.round(asked, 2)} got {np.round(got, 2)} m/s^2"
 
 
-def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks: bool = False) -> None:
+def _trace(
+    motion,
+    config,
+    start: int,
+    stop: int,
+    seed: int | None = None,
+    tasks: bool = False,
+    every: int = 3,
+    control_hz: int | None = None,
+) -> None:
     from motion import support
     from motion.correct import sole_points
     from motion.feasibility import check_feasibility
     from motion.robot import default_robot
     from sim.rollout import initial_dof_noise
-    from sim.world import World
+    from sim.world import World, WorldConfig
     from wbc.controller import QPController
 
-    world = World()
+    world = World(world_config=WorldConfig(control_hz=control_hz))
     ref = motion.resample(world.control_hz)
     robot = default_robot()
     feet = robot.config.feet_bodies
@@ -107,7 +118,7 @@ def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks
         }
         previous = dict(controller.stats)
         fell = world.has_fallen(state)
-        if (k >= start and (k - start) % 3 == 0) or fell:
+        if (k >= start and (k - start) % every == 0) or fell:
             d = world.data
             cop, load = np.zeros(2), 0.0
             for i in range(d.ncon):
@@ -140,15 +151,20 @@ def _trace(motion, config, start: int, stop: int, seed: int | None = None, tasks
             break
 
 
-def _rollout_job(job: tuple[str, dict, int]) -> tuple[float, float, dict]:
+def _rollout_job(job: tuple[str, dict, int, int | None]) -> tuple[float, float, dict]:
     from motion.io import load_motion
     from motion.metrics import tracking_metrics
     from sim.rollout import rollout
+    from sim.world import WorldConfig
     from wbc.controller import QPConfig, QPController
 
-    motion_arg, overrides, seed = job
+    motion_arg, overrides, seed, control_hz = job
     traj = rollout(
-        QPController(QPConfig(**overrides)), load_motion(motion_arg), seed=seed, init_dof_noise=INIT_DOF_NOISE
+        QPController(QPConfig(**overrides)),
+        load_motion(motion_arg),
+        seed=seed,
+        init_dof_noise=INIT_DOF_NOISE,
+        world_config=WorldConfig(control_hz=control_hz),
     )
     error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
     return traj.elr, error, traj.stats
@@ -173,6 +189,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also print each task's cost and the CoM acceleration asked for against the one delivered",
     )
+    parser.add_argument("--trace-every", type=int, default=3, help="trace every N-th control step")
+    parser.add_argument(
+        "--control-hz",
+        type=int,
+        help="world control rate (default: the robot config's 50 Hz; must divide the physics rate)",
+    )
     parser.add_argument(
         "--grid", nargs="*", default=[], metavar="KEY=V1,V2", help="QPConfig values to combine"
     )
@@ -186,10 +208,10 @@ def main(argv: list[str] | None = None) -> int:
         pool = multiprocessing.get_context("spawn").Pool(args.workers)
 
     def run(overrides: dict, verbose: bool) -> dict[str, list[tuple[float, float]]]:
-        jobs = [(m, overrides, seed) for m in motions for seed in range(args.seeds)]
+        jobs = [(m, overrides, seed, args.control_hz) for m in motions for seed in range(args.seeds)]
         results = pool.map(_rollout_job, jobs) if pool else [_rollout_job(j) for j in jobs]
         out: dict[str, list[tuple[float, float]]] = {}
-        for (motion_arg, _, seed), (elr, error, stats) in zip(jobs, results, strict=True):
+        for (motion_arg, _, seed, _), (elr, error, stats) in zip(jobs, results, strict=True):
             out.setdefault(motion_arg, []).append((elr, error))
             if verbose:
                 print(f"{Path(motion_arg).stem} seed {seed}: ELR {elr:.2f}  E_mpbpe {error:.1f} mm  {stats}")
@@ -228,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
             int(stop),
             args.trace_seed,
             args.trace_tasks,
+            args.trace_every,
+            args.control_hz,
         )
     return 0
 

@@ -152,6 +152,26 @@ def test_failed_qp_falls_back_to_a_safe_command(standing):
     assert qp.stats["fallback_pd"] == 3 and qp.stats["qp_failures"] == 3
 
 
+def test_proxqp_failure_is_solved_by_the_backup_solver(standing, monkeypatch):
+    """ProxQP reports false primal infeasibility on some problems that daqp solves (seen on
+    Hooks_punch). With every ProxQP solve failing, the controller's command is daqp's
+    solution (the same command a daqp controller sends), counted as a backup solve, with
+    no relaxation and no PD hold."""
+    from wbc.qp import QPResult
+
+    world = World()
+    state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0] + 0.03)
+    qp, reference = QPController(), QPController(QPConfig(backend="daqp"))
+    qp.reset(standing, state)
+    reference.reset(standing, state)
+    monkeypatch.setattr(qp.solver, "solve", lambda problem: QPResult(None, False, "forced failure"))
+    command, expected = qp.act(state, 0.0), reference.act(state, 0.0)
+    assert qp.stats["backup_solves"] == 1 and qp.stats["qp_failures"] == 0
+    assert qp.stats["fallback_pd"] == 0 and qp.stats["fallback_relaxed"] == 0
+    np.testing.assert_allclose(command.tau, expected.tau, atol=1e-6)
+    assert np.abs(command.tau).max() > 1.0  # a real torque command, not a zero
+
+
 def test_support_polygon_projection():
     square = support.convex_hull(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float))
     assert len(square) == 4
@@ -349,3 +369,50 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
         config = QPConfig(stance_leg_hold=True, stepping_com_scale=5.0)
         traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
         assert traj.elr == 1.0, seed
+
+
+def test_com_centring_moves_the_target_between_the_robots_soles(standing):
+    """``com_centring``: with the robot's soles where the reference's are, the CoM target is
+    the reference CoM; with a reference foot slid 0.2 m away (past ``centring_error_high``)
+    it is the middle of the robot's soles, at rest, with the CoM weight x10; halfway
+    between the two error thresholds it is halfway."""
+    world = World()
+    state = world.reset(
+        standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0], np.zeros(3), np.zeros(3)
+    )
+    config = QPConfig(com_centring=True)
+    qp = QPController(config)
+    qp.reset(standing, state)
+    qp.act(state, 0.0)
+    dyn = qp._dyn_for_targets
+    soles = [
+        (dyn.frame_position(f) + dyn.frame_rotation(f) @ qp.corners[i].mean(axis=0))[:2]
+        for i, f in enumerate(qp.feet)
+    ]
+    qp.ref.com[0, :2] += (0.03, 0.02)  # a reference CoM away from the middle of the soles ...
+    qp.ref.com_vel[0, :2] = (0.1, -0.1)  # ... and moving
+    middle, reference = np.mean(soles, axis=0), qp.ref.com[0].copy()
+    left_foot = qp.ref.frames[qp.feet[0]][0]
+    standing_left = left_foot[0].copy()
+    for slide, blend in ((0.0, 0.0), (0.2, 1.0), (0.105, 0.5)):
+        left_foot[0] = standing_left + (0.0, slide, 0.0)
+        levels = qp._contact_schedule(state, 0, dyn)
+        qp._set_targets(0, levels)
+        target = qp.com_task.target
+        np.testing.assert_allclose(target.pos[:2], (1 - blend) * reference[:2] + blend * middle, atol=2e-3)
+        np.testing.assert_allclose(target.vel[:2], (1 - blend) * np.array([0.1, -0.1]))
+        assert target.pos[2] == reference[2]
+        assert qp.com_task.weight == pytest.approx(config.com_weight * (1 + 9 * blend))
+
+
+def test_com_centring_finishes_hooks_punch(shared_data):
+    """Hooks_punch's reference slides its feet from 0.25 to 0.63 m apart; the robot's stay
+    where they stand, and the reference CoM, tracked in the world, sits over one of them:
+    the robot rocks onto one foot and falls at about 45 % of the clip. With the CoM target
+    centred between the robot's soles (``com_centring``) it finishes the clip."""
+    motion = load_motion(shared_data / "pbhc_motions" / "Hooks_punch.pkl")
+    for seed in (0, 1):
+        centred = rollout(QPController(QPConfig(com_centring=True)), motion, seed=seed, init_dof_noise=0.02)
+        assert centred.elr == 1.0, seed
+    world_com = rollout(QPController(QPConfig(com_centring=False)), motion, seed=0, init_dof_noise=0.02)
+    assert world_com.fell and world_com.elr < 0.6

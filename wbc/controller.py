@@ -8,9 +8,12 @@ sole-corner forces, solved by a warm-started ProxQP. The command is the QP's joi
 as feed-forward plus a joint impedance around the state the QP predicts for the middle
 of the control period, so the motor law keeps correcting at the physics rate.
 
-Failure handling: when the QP fails, it is solved again with torque limits and friction
-relaxed; when that fails too, the command is a PD hold of the reference. Both are counted
-in ``stats``; the torque sent is always finite and inside the effort limits.
+Failure handling: when ProxQP fails it is solved again from a cold start, then by daqp
+(ProxQP reports false primal infeasibility on some problems that daqp solves). When the
+QP itself has no solution, it is solved again without the joint-limit acceleration bounds
+(MuJoCo's joint stops still hold the joints), then also with torque limits and friction
+relaxed; when that fails too, the command is a PD hold of the reference. Every stage is
+counted in ``stats``; the torque sent is always finite and inside the effort limits.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from wbc.tasks import (
 @dataclass
 class QPConfig:
     backend: str = "proxqp"
+    backup_backend: str = "daqp"  # solves what ProxQP fails on, before any relaxation ("": none)
     mu: float = 0.7  # friction used by the QP (the floor has 1.0: a safety margin)
     max_normal_force: float = 600.0  # per sole corner [N]
     contact_kd: float = 20.0  # damping of the contact-acceleration constraint
@@ -62,6 +66,17 @@ class QPConfig:
     support_preview: float = 0.4  # CoM target kept over the feet still standing this far ahead [s]
     com_in_support: bool = True  # project the CoM target into the upcoming support polygon
     support_margin: float = 0.005  # shrink the support polygon by this [m]
+    # CoM centring: in a double support that lasts through the preview, where the robot's
+    # soles stand away from the reference's (the reference's feet slid or stepped and the
+    # robot's did not follow), the reference CoM says nothing about balance over the robot's
+    # feet. Between ``centring_error_low`` and ``_high`` of the larger sole error [m] the CoM
+    # target moves from the reference CoM to the middle of the robot's soles, and the CoM
+    # weight rises to ``centring_com_scale`` times. (10 seeds, README: Hooks_punch ELR
+    # 0.46 -> 1.00; see there for what it costs.)
+    com_centring: bool = True
+    centring_error_low: float = 0.06
+    centring_error_high: float = 0.15
+    centring_com_scale: float = 10.0
     touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
     posture_weight: float = 1.0
     leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
@@ -104,6 +119,8 @@ FIELDS_ADDED_LATER = {
     "hand_kp": 100.0,
     "stance_leg_hold": False,
     "stepping_com_scale": 1.0,
+    "com_centring": False,
+    "backup_backend": "",
 }
 
 
@@ -208,6 +225,9 @@ class QPController:
         self.n_friction = len(self.feet) * cons.CORNERS_PER_FOOT * 4
         self.n_in = self.n_friction + self.num_dof
         self.solver = QPSolver(self.n, self.n_eq, self.n_in, self.config.backend)
+        self.backup_solver = None
+        if self.config.backend == "proxqp" and self.config.backup_backend:
+            self.backup_solver = QPSolver(self.n, self.n_eq, self.n_in, self.config.backup_backend)
         self.problem = QPProblem.zeros(self.n, self.n_eq, self.n_in)
         pyramid = cons.friction_pyramid(self.config.mu)
         for corner in range(self.nf // 3):  # constant friction block: 4 rows per corner force
@@ -288,7 +308,9 @@ class QPController:
             "liftoff_delay_steps": 0,
             "com_projected_steps": 0,
             "cold_restarts": 0,
+            "backup_solves": 0,
             "qp_failures": 0,
+            "fallback_no_joint_limits": 0,
             "fallback_relaxed": 0,
             "fallback_pd": 0,
         }
@@ -405,9 +427,12 @@ class QPController:
                 p.acc[joints] = 0.0
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
-        # Keep the CoM target over the feet that will still stand a preview horizon ahead.
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
         staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
+        if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
+            centred = self._centre_com(k, c)
+            self.com_task.weight *= 1.0 + (self.config.centring_com_scale - 1.0) * centred
+        # Keep the CoM target over the feet that will still stand a preview horizon ahead.
         if staying and self.config.com_in_support and self._dyn_for_targets is not None:
             # stance feet do not move: rebuild the polygon when the set changes (or every 10 steps)
             key = tuple(staying)
@@ -439,9 +464,32 @@ class QPController:
             )
             task.active = levels[i] == 0.0
 
+    def _centre_com(self, k: int, target) -> float:
+        """Blend the CoM target's horizontal part towards the middle of the robot's soles by
+        how far they stand from the reference's (``com_centring``); returns the blend."""
+        dyn, cfg = self._dyn_for_targets, self.config
+        ref_soles, robot_soles = [], []
+        for i, frame in enumerate(self.feet):
+            centre = self.corners[i].mean(axis=0)
+            pos, rot = self.ref.frames[frame][0][k], self.ref.frames[frame][1][k]
+            ref_soles.append((pos + rot @ centre)[:2])
+            robot_soles.append((dyn.frame_position(frame) + dyn.frame_rotation(frame) @ centre)[:2])
+        error = max(float(np.linalg.norm(r - b)) for r, b in zip(ref_soles, robot_soles, strict=True))
+        span = max(cfg.centring_error_high - cfg.centring_error_low, 1e-9)
+        centred = float(np.clip((error - cfg.centring_error_low) / span, 0.0, 1.0))
+        if centred > 0.0:
+            kept = 1.0 - centred
+            target.pos[:2] = kept * target.pos[:2] + centred * np.mean(robot_soles, axis=0)
+            target.vel[:2] *= kept
+            target.acc[:2] *= kept
+        return centred
+
     # ------------------------------------------------------------------ QP
-    def _assemble(self, dyn: DynamicsState, levels: np.ndarray, relaxed: bool = False) -> QPProblem:
+    def _assemble(self, dyn: DynamicsState, levels: np.ndarray, relaxation: str = "") -> QPProblem:
+        """The QP; ``relaxation`` "no_joint_limits" drops the joint-limit acceleration
+        bounds, "relaxed" also the torque limits and friction pyramids."""
         p, c, nv = self.problem, self.config, self.nv
+        relaxed = relaxation == "relaxed"
         rows, targets = [], []
         for task in self.tasks:
             if task.active:
@@ -488,6 +536,8 @@ class QPController:
             self.dt,
             horizon=c.limit_horizon,
         )
+        if relaxation:
+            lb, ub = -INF, INF
         p.lb[idx_v], p.ub[idx_v] = lb, ub
         active = corner_active.ravel()
         fz_max = np.repeat(levels, cons.CORNERS_PER_FOOT) * c.max_normal_force
@@ -537,13 +587,18 @@ class QPController:
             self.solver.reset_warm_start()
             result = self.solver.solve(problem)
             self.stats["cold_restarts"] += 1
+        if not result.ok and self.backup_solver is not None:
+            result = self.backup_solver.solve(problem)
+            self.stats["backup_solves"] += int(result.ok)
         if not result.ok:
             self.stats["qp_failures"] += 1
+            for relaxation in ("no_joint_limits", "relaxed"):
+                self.solver.reset_warm_start()
+                result = self.solver.solve(self._assemble(dyn, levels, relaxation=relaxation))
+                if result.ok:
+                    self.stats[f"fallback_{relaxation}"] += 1
+                    break
             self.solver.reset_warm_start()
-            result = self.solver.solve(self._assemble(dyn, levels, relaxed=True))
-            self.solver.reset_warm_start()
-            if result.ok:
-                self.stats["fallback_relaxed"] += 1
         if not result.ok:
             self.stats["fallback_pd"] += 1
             return self._pd_hold(k)
