@@ -51,7 +51,7 @@ from wbc.tasks import (
 class QPConfig:
     backend: str = "proxqp"
     backup_backend: str = "daqp"  # solves what ProxQP fails on, before any relaxation ("": none)
-    mu: float = 0.7  # friction used by the QP (the floor has 1.0: a safety margin)
+    mu: float = 0.6  # friction used by the QP (the floor has 1.0: a safety margin)
     max_normal_force: float = 600.0  # per sole corner [N]
     contact_kd: float = 20.0  # damping of the contact-acceleration constraint
     transition_time: float = 0.1  # force-bound ramp at touch-down / lift-off [s]
@@ -105,6 +105,10 @@ class QPConfig:
     swing_kp: float = 300.0
     qdd_regularisation: float = 1e-5
     force_regularisation: float = 1e-5
+    # A cost on the corner forces' tangential parts: the QP's internal forces between the
+    # feet are otherwise free, and sit at the friction limits where the real feet slip
+    # (with mu 0.6, 20 seeds: Hooks_punch 20 of 20 finish, against 9 with mu 0.7 and none)
+    tangential_force_weight: float = 1e-3
     limit_horizon: float = 0.1  # position limits as acceleration bounds over this horizon [s]
     impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
     sole_margin: float = 0.01  # shrink the foot box for the QP's corners [m]
@@ -121,6 +125,7 @@ FIELDS_ADDED_LATER = {
     "stepping_com_scale": 1.0,
     "com_centring": False,
     "backup_backend": "",
+    "tangential_force_weight": 0.0,
 }
 
 
@@ -236,6 +241,8 @@ class QPController:
             )
         diag_f = np.arange(self.nv, self.n)
         self.problem.H[diag_f, diag_f] = self.config.force_regularisation
+        tangential = diag_f[(diag_f - self.nv) % 3 != 2]
+        self.problem.H[tangential, tangential] += self.config.tangential_force_weight
         self._H_qq = self.problem.H[: self.nv, : self.nv]  # views the assembly writes into
         self._H_qq_diagonal = self.problem.H.reshape(-1)[:: self.n + 1][: self.nv]
         self._g_q = self.problem.g[: self.nv]
@@ -430,7 +437,7 @@ class QPController:
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
         staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
         if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
-            centred = self._centre_com(k, c)
+            centred = self._centre_com(k, c, staying)
             self.com_task.weight *= 1.0 + (self.config.centring_com_scale - 1.0) * centred
         # Keep the CoM target over the feet that will still stand a preview horizon ahead.
         if staying and self.config.com_in_support and self._dyn_for_targets is not None:
@@ -464,13 +471,13 @@ class QPController:
             )
             task.active = levels[i] == 0.0
 
-    def _centre_com(self, k: int, target) -> float:
+    def _centre_com(self, k: int, target, feet: list[int]) -> float:
         """Blend the CoM target's horizontal part towards the middle of the robot's soles by
         how far they stand from the reference's (``com_centring``); returns the blend."""
         dyn, cfg = self._dyn_for_targets, self.config
         ref_soles, robot_soles = [], []
-        for i, frame in enumerate(self.feet):
-            centre = self.corners[i].mean(axis=0)
+        for i in feet:
+            frame, centre = self.feet[i], self.corners[i].mean(axis=0)
             pos, rot = self.ref.frames[frame][0][k], self.ref.frames[frame][1][k]
             ref_soles.append((pos + rot @ centre)[:2])
             robot_soles.append((dyn.frame_position(frame) + dyn.frame_rotation(frame) @ centre)[:2])
