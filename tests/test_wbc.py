@@ -392,10 +392,10 @@ def test_com_centring_moves_the_target_between_the_robots_soles(standing):
     qp.ref.com[0, :2] += (0.03, 0.02)  # a reference CoM away from the middle of the soles ...
     qp.ref.com_vel[0, :2] = (0.1, -0.1)  # ... and moving
     middle, reference = np.mean(soles, axis=0), qp.ref.com[0].copy()
-    left_foot = qp.ref.frames[qp.feet[0]][0]
-    standing_left = left_foot[0].copy()
+    np.testing.assert_allclose(qp._ref_soles[0], soles, atol=1e-6)  # the robot stands on them
+    standing_left = qp._ref_soles[0, 0].copy()
     for slide, blend in ((0.0, 0.0), (0.2, 1.0), (0.105, 0.5)):
-        left_foot[0] = standing_left + (0.0, slide, 0.0)
+        qp._ref_soles[0, 0] = standing_left + (0.0, slide)  # the reference's left sole slid
         levels = qp._contact_schedule(state, 0, dyn)
         qp._set_targets(0, levels)
         target = qp.com_task.target

@@ -224,6 +224,7 @@ class QPController:
         )
         soles = sole_points(self.robot, margin=self.config.sole_margin)
         self.corners = [soles[body] for body in cfg.feet_bodies]
+        self._sole_centres = [corners.mean(axis=0) for corners in self.corners]
         self.nf = len(self.feet) * cons.CORNERS_PER_FOOT * 3
         self.n = self.nv + self.nf
         self.n_eq = 6 + 6 * len(self.feet)
@@ -298,6 +299,13 @@ class QPController:
             )
             self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
+            self._ref_soles = np.stack(  # (T, feet, 2): the reference's sole centres
+                [
+                    self.ref.frames[frame][0][:, :2] + (self.ref.frames[frame][1] @ centre)[:, :2]
+                    for frame, centre in zip(self.feet, self._sole_centres, strict=True)
+                ],
+                axis=1,
+            )
         self.contact_level = np.array(
             [1.0 if self.schedule[start_frame, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
         )
@@ -437,7 +445,7 @@ class QPController:
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
         staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
         if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
-            centred = self._centre_com(k, c, staying)
+            centred = self._centre_com(k, c)
             self.com_task.weight *= 1.0 + (self.config.centring_com_scale - 1.0) * centred
         # Keep the CoM target over the feet that will still stand a preview horizon ahead.
         if staying and self.config.com_in_support and self._dyn_for_targets is not None:
@@ -471,22 +479,23 @@ class QPController:
             )
             task.active = levels[i] == 0.0
 
-    def _centre_com(self, k: int, target, feet: list[int]) -> float:
+    def _centre_com(self, k: int, target) -> float:
         """Blend the CoM target's horizontal part towards the middle of the robot's soles by
         how far they stand from the reference's (``com_centring``); returns the blend."""
         dyn, cfg = self._dyn_for_targets, self.config
-        ref_soles, robot_soles = [], []
-        for i in feet:
-            frame, centre = self.feet[i], self.corners[i].mean(axis=0)
-            pos, rot = self.ref.frames[frame][0][k], self.ref.frames[frame][1][k]
-            ref_soles.append((pos + rot @ centre)[:2])
-            robot_soles.append((dyn.frame_position(frame) + dyn.frame_rotation(frame) @ centre)[:2])
-        error = max(float(np.linalg.norm(r - b)) for r, b in zip(ref_soles, robot_soles, strict=True))
+        robot_soles = [
+            (dyn.frame_position(frame) + dyn.frame_rotation(frame) @ centre)[:2]
+            for frame, centre in zip(self.feet, self._sole_centres, strict=True)
+        ]
+        error = max(
+            float(np.hypot(*(ref_sole - robot_sole)))
+            for ref_sole, robot_sole in zip(self._ref_soles[k], robot_soles, strict=True)
+        )
         span = max(cfg.centring_error_high - cfg.centring_error_low, 1e-9)
-        centred = float(np.clip((error - cfg.centring_error_low) / span, 0.0, 1.0))
+        centred = min(max((error - cfg.centring_error_low) / span, 0.0), 1.0)
         if centred > 0.0:
             kept = 1.0 - centred
-            target.pos[:2] = kept * target.pos[:2] + centred * np.mean(robot_soles, axis=0)
+            target.pos[:2] = kept * target.pos[:2] + centred * sum(robot_soles) / len(robot_soles)
             target.vel[:2] *= kept
             target.acc[:2] *= kept
         return centred
