@@ -51,7 +51,9 @@ from wbc.tasks import (
 class QPConfig:
     backend: str = "proxqp"
     backup_backend: str = "daqp"  # solves what ProxQP fails on, before any relaxation ("": none)
-    mu: float = 0.6  # friction used by the QP (the floor has 1.0: a safety margin)
+    mu: float = (
+        0.6  # friction used by the QP (the floor has 1.0: a margin against slips; 0.7 lost Hooks_punch)
+    )
     max_normal_force: float = 600.0  # per sole corner [N]
     contact_kd: float = 20.0  # damping of the contact-acceleration constraint
     transition_time: float = 0.1  # force-bound ramp at touch-down / lift-off [s]
@@ -71,8 +73,8 @@ class QPConfig:
     # robot's did not follow), the reference CoM says nothing about balance over the robot's
     # feet. Between ``centring_error_low`` and ``_high`` of the larger sole error [m] the CoM
     # target moves from the reference CoM to the middle of the robot's soles, and the CoM
-    # weight rises to ``centring_com_scale`` times. (10 seeds, README: Hooks_punch ELR
-    # 0.46 -> 1.00; see there for what it costs.)
+    # weight rises to ``centring_com_scale`` times. (20 seeds: Hooks_punch finishes 20 of
+    # 20 with it, none without; README, "How Hooks_punch was finished".)
     com_centring: bool = True
     centring_error_low: float = 0.06
     centring_error_high: float = 0.15
@@ -106,8 +108,8 @@ class QPConfig:
     qdd_regularisation: float = 1e-5
     force_regularisation: float = 1e-5
     # A cost on the corner forces' tangential parts: the QP's internal forces between the
-    # feet are otherwise free, and sit at the friction limits where the real feet slip
-    # (with mu 0.6, 20 seeds: Hooks_punch 20 of 20 finish, against 9 with mu 0.7 and none)
+    # feet are otherwise free to sit at the friction limits, where the real feet slip
+    # (20 seeds with mu 0.6: Horse-stance_pose finishes 15 of 20 with it, 10 without)
     tangential_force_weight: float = 1e-3
     limit_horizon: float = 0.1  # position limits as acceleration bounds over this horizon [s]
     impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
