@@ -172,6 +172,30 @@ def test_proxqp_failure_is_solved_by_the_backup_solver(standing, monkeypatch):
     assert np.abs(command.tau).max() > 1.0  # a real torque command, not a zero
 
 
+def test_joint_limit_bounds_are_dropped_before_friction_and_torque(standing, monkeypatch):
+    """Joint-limit acceleration bounds no motion can meet (every joint at +1000 rad/s^2)
+    make the QP infeasible for ProxQP and daqp alike. The first relaxation drops only
+    those bounds: the command still respects the friction pyramids and the torque limits."""
+    monkeypatch.setattr(
+        "wbc.controller.cons.joint_acceleration_bounds",
+        lambda q, *args, **kwargs: (np.full(len(q), 1e3), np.full(len(q), 1e3)),
+    )
+    world = World()
+    state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0])
+    qp = QPController()
+    qp.reset(standing, state)
+    command = qp.act(state, 0.0)
+    assert qp.stats["qp_failures"] == 1 and qp.stats["fallback_no_joint_limits"] == 1
+    assert qp.stats["fallback_relaxed"] == 0 and qp.stats["fallback_pd"] == 0
+    forces = qp.last_forces.reshape(-1, 3)
+    tangential = np.abs(forces[:, :2]).max(axis=1)
+    assert (tangential <= qp.config.mu * forces[:, 2] + 1e-3).all()
+    assert forces[:, 2].sum() == pytest.approx(qp.robot.mass * 9.81, rel=0.05)
+    assert np.isfinite(command.tau).all()
+    unclipped = qp._torque(qp._dyn_for_targets, qp.last_qdd, forces.ravel())
+    assert (np.abs(unclipped) <= qp.effort + 1e-3).all()
+
+
 def test_support_polygon_projection():
     square = support.convex_hull(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], float))
     assert len(square) == 4
