@@ -432,7 +432,7 @@ def test_com_centring_moves_the_target_between_the_robots_soles(standing):
 def test_com_centring_finishes_hooks_punch(shared_data):
     """Hooks_punch's reference slides its feet from 0.25 to 0.63 m apart; the robot's stay
     where they stand, and the reference CoM, tracked in the world, sits over one of them:
-    the robot rocks onto one foot and falls at about 45 % of the clip. With the CoM target
+    the robot rocks onto one foot and falls about halfway through. With the CoM target
     centred between the robot's soles (``com_centring``) it finishes the clip."""
     motion = load_motion(shared_data / "pbhc_motions" / "Hooks_punch.pkl")
     for seed in (0, 1):
