@@ -51,9 +51,8 @@ from wbc.tasks import (
 class QPConfig:
     backend: str = "proxqp"
     backup_backend: str = "daqp"  # solves what ProxQP fails on, before any relaxation ("": none)
-    mu: float = (
-        0.6  # friction used by the QP (the floor has 1.0: a margin against slips; 0.7 lost Hooks_punch)
-    )
+    # friction used by the QP (the floor has 1.0: a margin against slips; 0.7 lost Hooks_punch)
+    mu: float = 0.6
     max_normal_force: float = 600.0  # per sole corner [N]
     contact_kd: float = 20.0  # damping of the contact-acceleration constraint
     transition_time: float = 0.1  # force-bound ramp at touch-down / lift-off [s]
@@ -302,11 +301,7 @@ class QPController:
             self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
             self._ref_soles = np.stack(  # (T, feet, 2): the reference's sole centres
-                [
-                    self.ref.frames[frame][0][:, :2] + (self.ref.frames[frame][1] @ centre)[:, :2]
-                    for frame, centre in zip(self.feet, self._sole_centres, strict=True)
-                ],
-                axis=1,
+                [self._sole_centre(i, *self.ref.frames[f][:2]) for i, f in enumerate(self.feet)], axis=1
             )
         self.contact_level = np.array(
             [1.0 if self.schedule[start_frame, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
@@ -315,6 +310,7 @@ class QPController:
         self._ramp_frames = ramp
         self._preview_frames = max(int(round(self.config.support_preview / self.dt)), 1)
         self._liftoff_wait = np.zeros(len(self.feet), dtype=int)
+        self._stepping = False  # a foot swings or its lift-off waits (set by the schedule)
         self._dyn_for_targets = None
         self._polygon_key: tuple | None = None
         self._polygon = np.zeros((0, 2))
@@ -397,8 +393,7 @@ class QPController:
             ahead = mask[k : min(k + self._ramp_frames, last) + 1, i] < 0.5
             until_liftoff = int(np.argmax(ahead)) if ahead.any() else self._ramp_frames
             levels[i] = min(self.contact_level[i], max(until_liftoff, 1) / self._ramp_frames)
-        stepping = waited or bool((levels <= 0.0).any())
-        self.com_task.weight = self.config.com_weight * (self.config.stepping_com_scale if stepping else 1.0)
+        self._stepping = waited or bool((levels <= 0.0).any())
         return levels
 
     def _support_polygon(self, dyn: DynamicsState, feet: list[int]) -> np.ndarray:
@@ -418,6 +413,11 @@ class QPController:
     def _corner_positions(self, dyn: DynamicsState, foot: int) -> np.ndarray:
         frame = self.feet[foot]
         return self.corners[foot] @ dyn.frame_rotation(frame).T + dyn.frame_position(frame)
+
+    def _sole_centre(self, foot: int, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """Horizontal position of a foot's sole centre from its frame pose; ``pos`` (..., 3)
+        and ``rot`` (..., 3, 3) may carry a leading time axis."""
+        return (pos + rot @ self._sole_centres[foot])[..., :2]
 
     def _corner_heights(self, dyn: DynamicsState, foot: int) -> np.ndarray:
         frame = self.feet[foot]
@@ -444,6 +444,9 @@ class QPController:
                 p.acc[joints] = 0.0
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
+        self.com_task.weight = self.config.com_weight * (
+            self.config.stepping_com_scale if self._stepping else 1.0
+        )
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
         staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
         if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
@@ -486,8 +489,8 @@ class QPController:
         how far they stand from the reference's (``com_centring``); returns the blend."""
         dyn, cfg = self._dyn_for_targets, self.config
         robot_soles = [
-            (dyn.frame_position(frame) + dyn.frame_rotation(frame) @ centre)[:2]
-            for frame, centre in zip(self.feet, self._sole_centres, strict=True)
+            self._sole_centre(i, dyn.frame_position(f), dyn.frame_rotation(f))
+            for i, f in enumerate(self.feet)
         ]
         error = max(
             float(np.hypot(*(ref_sole - robot_sole)))
