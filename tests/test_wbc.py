@@ -137,6 +137,58 @@ def test_other_backend_is_selectable(standing):
         QPController(QPConfig(backend="no_such_solver"))
 
 
+def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
+    """daqp is called through its own API (faster than through qpsolvers): on a real
+    controller QP, with equalities, two-sided rows and infinite bounds, it returns
+    qpsolvers' daqp solution, ProxQP's accelerations and cost, meets every
+    constraint, and reports an infeasible problem as a failure."""
+    from wbc.qp import QPSolver
+
+    world = World()
+    state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0] + 0.03)
+    qp = QPController()
+    qp.reset(standing, state)
+    qp.act(state, 0.0)
+    problem = qp.problem
+    sizes = (qp.n, qp.n_eq, qp.n_in)
+    native = QPSolver(*sizes, "daqp").solve(problem)
+    through_qpsolvers = QPSolver(*sizes, "daqp")._solve_qpsolvers(problem)
+    proxqp = QPSolver(*sizes, "proxqp").solve(problem)
+    assert native.ok and through_qpsolvers.ok and proxqp.ok
+    np.testing.assert_allclose(native.x, through_qpsolvers.x, atol=1e-8)
+    # the corner forces' split is nearly free (regularised by 1e-5 only): compare the
+    # accelerations and the cost with ProxQP, the whole solution with qpsolvers' daqp
+    np.testing.assert_allclose(native.x[: qp.nv], proxqp.x[: qp.nv], atol=1e-3)
+
+    def cost(x):
+        return 0.5 * x @ problem.H @ x + problem.g @ x
+
+    assert cost(native.x) == pytest.approx(cost(proxqp.x), rel=1e-6, abs=1e-6)
+    # standing, no torque row binds: tighten the torque rows to 80 % of the solution's
+    # torques (rows ``C x`` = M qdd - Jc^T f, bounds shifted by nle) so that some must
+    tight = replace(problem, l=problem.l.copy(), u=problem.u.copy())
+    torque_rows = slice(qp.n_friction, qp.n_in)
+    row_values = problem.C[torque_rows] @ native.x
+    tight.u[torque_rows] = np.where(row_values > 1.0, 0.8 * row_values, tight.u[torque_rows])
+    tight.l[torque_rows] = np.where(row_values < -1.0, 0.8 * row_values, tight.l[torque_rows])
+    tight_native = QPSolver(*sizes, "daqp").solve(tight)
+    tight_qpsolvers = QPSolver(*sizes, "daqp")._solve_qpsolvers(tight)
+    assert tight_native.ok and tight_qpsolvers.ok
+    np.testing.assert_allclose(tight_native.x, tight_qpsolvers.x, atol=1e-6)
+    for p, x in ((problem, native.x), (tight, tight_native.x)):
+        np.testing.assert_allclose(p.A @ x, p.b, atol=1e-6)
+        rows = p.C @ x
+        assert (rows <= p.u + 1e-6).all() and (rows >= p.l - 1e-6).all()
+        assert (x <= p.ub + 1e-6).all() and (x >= p.lb - 1e-6).all()
+    bound = np.where(row_values > 1.0, tight.u[torque_rows], tight.l[torque_rows])
+    active = np.isclose(tight.C[torque_rows] @ tight_native.x, bound, atol=1e-6)
+    assert active.sum() >= 3
+    impossible = replace(problem, lb=problem.lb.copy())
+    impossible.lb[qp.nv + 2 :: 3] = qp.config.max_normal_force + 1.0  # above every force's upper bound
+    failed = QPSolver(*sizes, "daqp").solve(impossible)
+    assert not failed.ok and failed.x is None
+
+
 def test_failed_qp_falls_back_to_a_safe_command(standing):
     """An impossible QP (no normal force allowed in stance): every step falls back, counts
     it, and still sends finite torques inside the limits."""

@@ -3,6 +3,8 @@
 ``min_x 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub``. The default
 backend is ProxQP dense, created once and warm-started from the previous solution every
 control step; any qpsolvers backend (daqp, osqp, quadprog, ...) can be named instead.
+daqp is called through its own API (1.35-1.4x faster than through qpsolvers, with the
+same solutions: ``python -m benchmarks.qp_floor``); the others through qpsolvers.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 INF = 1e20
+DAQP_INF = 1e30  # daqp's infinity
+DAQP_EQUALITY = 5  # daqp's sense flag of an equality row
 
 
 @dataclass
@@ -73,6 +77,16 @@ class QPSolver:
             # contact switches in 1-4 % of steps; the primal-only warm start none.)
             qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
             self._proxqp = qp
+        elif backend == "daqp":
+            import daqp
+
+            self._daqp = daqp
+            # bounds first (daqp's simple bounds), then the equality rows, then C's rows
+            self._daqp_rows = np.zeros((n_eq + n_in, n))
+            self._daqp_upper = np.zeros(n + n_eq + n_in)
+            self._daqp_lower = np.zeros(n + n_eq + n_in)
+            self._daqp_sense = np.zeros(n + n_eq + n_in, dtype=np.intc)
+            self._daqp_sense[n : n + n_eq] = DAQP_EQUALITY
         else:
             import qpsolvers
 
@@ -84,6 +98,8 @@ class QPSolver:
     def solve(self, p: QPProblem) -> QPResult:
         if self._proxqp is not None:
             return self._solve_proxqp(p)
+        if self.backend == "daqp":
+            return self._solve_daqp(p)
         return self._solve_qpsolvers(p)
 
     def _solve_proxqp(self, p: QPProblem) -> QPResult:
@@ -109,6 +125,23 @@ class QPSolver:
     def reset_warm_start(self) -> None:
         self._initialised = False
         self._last = None
+
+    def _solve_daqp(self, p: QPProblem) -> QPResult:
+        n, n_eq = self.n, self.n_eq
+        rows, upper, lower = self._daqp_rows, self._daqp_upper, self._daqp_lower
+        rows[:n_eq], rows[n_eq:] = p.A, p.C
+        upper[:n], upper[n : n + n_eq], upper[n + n_eq :] = p.ub, p.b, p.u
+        lower[:n], lower[n : n + n_eq], lower[n + n_eq :] = p.lb, p.b, p.l
+        upper[upper >= INF / 2] = DAQP_INF
+        lower[lower <= -INF / 2] = -DAQP_INF
+        kwargs = {} if self._last is None else {"primal_start": self._last}
+        # a fresh sense array each solve: the warm start is the primal point only
+        x, _, exitflag, info = self._daqp.solve(
+            p.H, p.g, rows, upper, lower, self._daqp_sense.copy(), **kwargs
+        )
+        ok = exitflag > 0 and np.all(np.isfinite(x))
+        self._last = x if ok else None
+        return QPResult(x if ok else None, bool(ok), f"daqp exitflag {exitflag}", int(info["iterations"]))
 
     def _solve_qpsolvers(self, p: QPProblem) -> QPResult:
         import qpsolvers
