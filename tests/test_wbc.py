@@ -492,3 +492,62 @@ def test_com_centring_finishes_hooks_punch(shared_data):
         assert centred.elr == 1.0, seed
     world_com = rollout(QPController(QPConfig(com_centring=False)), motion, seed=0, init_dof_noise=0.02)
     assert world_com.fell and world_com.elr < 0.6
+
+
+def _square_support(half: float = 0.1):
+    return support.halfplanes(
+        support.convex_hull(half * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float))
+    )
+
+
+def test_zmp_preview_stops_a_capturable_com_inside_the_foot():
+    """Linear inverted pendulum (h = 0.7 m) over a 0.2 m square foot, re-planned every
+    20 ms and integrated at 2 ms: a CoM moving at 0.3 m/s (capture point 80 mm out, inside
+    the foot) comes to rest at the reference with the ZMP inside the foot throughout; at
+    0.5 m/s (capture point 134 mm out, past the edge) no ZMP in the foot can stop it."""
+    from wbc.com_mpc import ZmpPreview
+
+    omega = np.sqrt(9.81 / 0.7)
+    planner, foot = ZmpPreview(20, 0.05), _square_support()
+
+    def simulate(speed: float) -> tuple[np.ndarray, float]:
+        c, v, worst = np.zeros(2), np.array([speed, 0.0]), -np.inf
+        for _ in range(100):
+            zmp, _ = planner.plan(c, v, omega, np.zeros((20, 2)), [foot] * 20)
+            worst = max(worst, float((foot[0] @ zmp[0] - foot[1]).max()))
+            for _ in range(10):
+                acc = omega**2 * (c - zmp[0])
+                c, v = c + 0.002 * v, v + 0.002 * acc
+        return c + v / omega, worst
+
+    capture, outside = simulate(0.3)
+    assert np.linalg.norm(capture) < 1e-3 and outside < 1e-4
+    # at 0.5 m/s the support constraints are infeasible; being soft, the plan still exists
+    # and puts the ZMP past the edge, towards the capture point
+    _, outside = simulate(0.5)
+    assert 0.01 < outside < 0.05
+
+
+def test_zmp_preview_ends_capturable_when_the_reference_is_out_of_reach():
+    """A reference CoM 0.3 m outside the foot: the plan moves the ZMP to the edge towards
+    it, and its capture point at the end of the horizon is inside the foot (the terminal
+    constraint), not at the reference."""
+    from wbc.com_mpc import ZmpPreview
+
+    omega = np.sqrt(9.81 / 0.7)
+    planner, foot = ZmpPreview(20, 0.05), _square_support()
+    zmp, com = planner.plan(np.zeros(2), np.zeros(2), omega, np.tile([0.3, 0.0], (20, 1)), [foot] * 20)
+    assert zmp[0, 0] == pytest.approx(-0.1, abs=1e-4)  # pushes towards +x from the far edge
+    assert 0.02 < com[-1, 0] < 0.1 and (foot[0] @ zmp.T <= foot[1][:, None] + 1e-4).all()
+
+
+def test_com_mpc_option_tracks_the_single_leg_kick():
+    """With the ZMP-preview CoM plan (an option), the QP still finishes the built-in front
+    kick, whose support changes from two feet to one and back, and keeps E_mpbpe small."""
+    from motion.metrics import tracking_metrics
+
+    qp = QPController(QPConfig(com_mpc=True, com_weight=2000.0))
+    traj = rollout(qp, load_motion("front_kick"), seed=0, init_dof_noise=0.02)
+    assert not traj.fell and traj.elr == 1.0
+    assert tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"] < 10.0
+    assert qp.stats["mpc_failures"] == 0

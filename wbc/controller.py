@@ -78,6 +78,20 @@ class QPConfig:
     centring_error_low: float = 0.06
     centring_error_high: float = 0.15
     centring_com_scale: float = 10.0
+    # ZMP-preview CoM plan (``wbc.com_mpc``): the horizontal CoM acceleration comes from a
+    # linear-inverted-pendulum plan whose ZMP stays in the support of the feet scheduled
+    # over the horizon (the robot's feet where they stand, the reference's where they
+    # land) and that ends capturable; it replaces the projection into the support. An
+    # option: with ``com_weight`` 1000 (20 seeds) it finishes Horse-stance_pose on 18 of
+    # 20 (default 15) and Hooks_punch on 20, but Side_kick falls sooner (ELR 0.39 against
+    # 0.47): README, "A ZMP-preview CoM plan (an option)"
+    com_mpc: bool = False
+    mpc_horizon: float = 1.0  # [s]
+    mpc_dt: float = 0.05  # [s]
+    mpc_margin: float = 0.01  # shrink the supports by this [m]
+    mpc_zmp_weight: float = 1e-3
+    mpc_zmp_rate_weight: float = 1e-2
+    mpc_capture_weight: float = 10.0
     touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
     posture_weight: float = 1.0
     leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
@@ -274,6 +288,17 @@ class QPController:
         self.tasks.extend(self.hand_tasks)
         if c.angular_momentum_weight > 0:
             self.tasks.append(AngularMomentumTask(c.angular_momentum_weight, c.angular_momentum_kd))
+        self.mpc = None
+        if c.com_mpc:
+            from wbc.com_mpc import ZmpPreview
+
+            self.mpc = ZmpPreview(
+                max(int(round(c.mpc_horizon / c.mpc_dt)), 1),
+                c.mpc_dt,
+                zmp_weight=c.mpc_zmp_weight,
+                zmp_rate_weight=c.mpc_zmp_rate_weight,
+                capture_weight=c.mpc_capture_weight,
+            )
         self.kp_imp = cfg.kp * c.impedance_scale
         self.kd_imp = cfg.kd * c.impedance_scale
         self.effort = cfg.effort_limit
@@ -300,6 +325,14 @@ class QPController:
             )
             self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
+            if self.mpc is not None:  # (T, feet, corners, 2): the reference's sole corners
+                self._ref_corners = np.stack(
+                    [
+                        (np.einsum("tij,cj->tci", rot, self.corners[i]) + pos[:, None])[..., :2]
+                        for i, (pos, rot) in enumerate(self.ref.frames[f][:2] for f in self.feet)
+                    ],
+                    axis=1,
+                )
             self._ref_soles = np.stack(  # (T, feet, 2): the reference's sole centres
                 [self._sole_centre(i, *self.ref.frames[f][:2]) for i, f in enumerate(self.feet)], axis=1
             )
@@ -326,6 +359,7 @@ class QPController:
             "fallback_no_joint_limits": 0,
             "fallback_relaxed": 0,
             "fallback_pd": 0,
+            "mpc_failures": 0,
         }
         self._timing = {"pinocchio": [], "assemble": [], "solve": []}
 
@@ -452,8 +486,9 @@ class QPController:
         if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
             centred = self._centre_com(k, c)
             self.com_task.weight *= 1.0 + (self.config.centring_com_scale - 1.0) * centred
+        planned = self.mpc is not None and self._dyn_for_targets is not None and self._plan_com(k, levels, c)
         # Keep the CoM target over the feet that will still stand a preview horizon ahead.
-        if staying and self.config.com_in_support and self._dyn_for_targets is not None:
+        if not planned and staying and self.config.com_in_support and self._dyn_for_targets is not None:
             # stance feet do not move: rebuild the polygon when the set changes (or every 10 steps)
             key = tuple(staying)
             if self._polygon_key != key or self.stats["steps"] % 10 == 0:
@@ -483,6 +518,66 @@ class QPController:
                 acc[k],
             )
             task.active = levels[i] == 0.0
+
+    def _plan_com(self, k: int, levels: np.ndarray, target) -> bool:
+        """The horizontal CoM target from the ZMP-preview plan (``com_mpc``); False where
+        the plan failed (the caller then projects the target as without it)."""
+        dyn, cfg, mpc = self._dyn_for_targets, self.config, self.mpc
+        last = self.motion.num_frames - 1
+        stride = cfg.mpc_dt / self.dt
+        offset = target.pos[:2] - self.ref.com[k, :2]  # the centring's shift, kept over the horizon
+        com_ref = np.zeros((mpc.N, 2))
+        supports = []
+        now = []  # the corners the QP can load: those on the floor (a rolled foot keeps its edge)
+        for i in range(len(self.feet)):
+            on_floor = self._corner_heights(dyn, i) < cfg.touchdown_height
+            now.append(self._corner_positions(dyn, i)[on_floor if on_floor.any() else slice(None), :2])
+        down = tuple(i for i in range(len(self.feet)) if levels[i] > 0.0)
+        # a standing foot stays (where the robot's foot is) until the schedule first lifts it
+        ahead = self.schedule[k:] < 0.5
+        lifts = [
+            k + int(np.argmax(ahead[:, i])) if ahead[:, i].any() else last + 1 for i in range(len(self.feet))
+        ]
+        hulls: dict[tuple, tuple] = {}  # one hull per distinct support in this plan
+        for j in range(mpc.N):
+            start = min(k + int(round(j * stride)), last)
+            end = min(k + int(round((j + 1) * stride)), last)
+            com_ref[j] = self.ref.com[end, :2] + offset
+            if j == 0:
+                sources = tuple(("now", i) for i in down)
+            else:
+                sources = tuple(
+                    ("now", i) if i in down and start < lifts[i] else ("ref", i, start)
+                    for i in range(len(self.feet))
+                    if self.schedule[start, i] >= 0.5
+                )
+            if not sources:  # a flight phase of the reference: the robot stays on its feet
+                sources = tuple(("now", i) for i in down)
+            if not sources:
+                supports.append(None)
+                continue
+            if sources not in hulls:
+                corners = [
+                    now[src[1]] if src[0] == "now" else self._ref_corners[src[2], src[1]] for src in sources
+                ]
+                hull = support.shrink(support.convex_hull(np.vstack(corners)), cfg.mpc_margin)
+                hulls[sources] = (hull, support.halfplanes(hull))
+            hull, planes = hulls[sources]
+            supports.append(planes)
+            if planes is None or not np.all(planes[0] @ com_ref[j] <= planes[1]):
+                com_ref[j] = support.project(com_ref[j], hull)
+        stance = [i for i in range(len(self.feet)) if levels[i] > 0.0]
+        ground = min(self._corner_heights(dyn, i).min() for i in stance) if stance else 0.0
+        omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))
+        plan = mpc.plan(dyn.com[:2], dyn.com_vel[:2], omega, com_ref, supports)
+        if plan is None:
+            self.stats["mpc_failures"] += 1
+            return False
+        zmp = plan[0][0]
+        target.pos[:2] = dyn.com[:2]
+        target.vel[:2] = dyn.com_vel[:2]
+        target.acc[:2] = omega**2 * (dyn.com[:2] - zmp)
+        return True
 
     def _centre_com(self, k: int, target) -> float:
         """Blend the CoM target's horizontal part towards the middle of the robot's soles by
