@@ -56,26 +56,35 @@ def measure(control_steps: int = 2000, repeats: int = 5) -> dict[str, float]:
 
 
 def measure_qp(
-    backends: list[str], motion_name: str = "front_kick", steps: int = 150, repeats: int = 1
+    backends: list[str],
+    motion_name: str = "front_kick",
+    steps: int = 150,
+    repeats: int = 1,
+    without_plan: bool = False,
 ) -> list[dict]:
     """Per QP backend: median / p90 of one control step split into Pinocchio terms, QP
-    assembly and solve, and the real-time factor of the closed-loop rollout (median over
-    rounds). One untimed rollout warms caches first; then ``repeats`` rounds run every
-    backend in turn, so slow spells of a shared machine fall on all of them alike, and the
-    step times of all rounds are pooled."""
+    assembly (with the contact schedule, the targets and the ZMP-preview CoM plan) and
+    solve, and the real-time factor of the closed-loop rollout (median over rounds). One
+    untimed rollout warms caches first; then ``repeats`` rounds run every backend in turn,
+    so slow spells of a shared machine fall on all of them alike, and the step times of
+    all rounds are pooled. ``without_plan`` adds each backend without the ZMP-preview
+    plan (rows "BACKEND no plan"), timed in the same rounds."""
     from motion.io import load_motion
     from sim.rollout import rollout
     from wbc.controller import QPConfig, QPController
 
     motion = load_motion(motion_name)
     motion = motion.slice(0, min(motion.num_frames, int(steps * motion.fps / 50) + 1))
+    variants = {b: {"backend": b} for b in backends}
+    if without_plan:
+        variants.update({f"{b} no plan": {"backend": b, "com_mpc": False} for b in backends})
     rollout(QPController(QPConfig(backend=backends[0])), motion)
-    parts = {b: {"pinocchio": [], "assemble": [], "solve": []} for b in backends}
-    factors = {b: [] for b in backends}
-    fell = dict.fromkeys(backends, False)
+    parts = {b: {"pinocchio": [], "assemble": [], "solve": []} for b in variants}
+    factors = {b: [] for b in variants}
+    fell = dict.fromkeys(variants, False)
     for _ in range(repeats):
-        for backend in backends:
-            controller = QPController(QPConfig(backend=backend, timing=True))
+        for backend, fields in variants.items():
+            controller = QPController(QPConfig(**fields, timing=True))
             start = time.perf_counter()
             traj = rollout(controller, motion)
             wall = time.perf_counter() - start
@@ -84,7 +93,7 @@ def measure_qp(
             factors[backend].append((traj.achieved.num_frames - 1) / traj.achieved.fps / wall)
             fell[backend] |= traj.fell
     rows = []
-    for backend in backends:
+    for backend in variants:
         timed = {k: 1e6 * np.array(v) for k, v in parts[backend].items()}
         total = timed["pinocchio"] + timed["assemble"] + timed["solve"]
         row = {"backend": backend, "fell": fell[backend], "steps": len(total), "rounds": repeats}
@@ -196,6 +205,11 @@ def main(argv: list[str] | None = None) -> int:
         metavar="BACKEND",
         help="also time the QP controller with these backends (default: all installed)",
     )
+    parser.add_argument(
+        "--no-plan",
+        action="store_true",
+        help="with --qp: also time each backend without the ZMP-preview CoM plan",
+    )
     parser.add_argument("--retarget", action="store_true", help="also time the retargeting IK")
     parser.add_argument("--env", action="store_true", help="also time the RL env against raw physics")
     parser.add_argument("--envs", type=int, default=8, help="worlds in the RL env timing")
@@ -238,13 +252,13 @@ def main(argv: list[str] | None = None) -> int:
             f"\nQP controller on front_kick, one control step [us] (median / p90 over {args.repeats} rounds);"
             " backend proxqp = ProxQP dense direct"
         )
-        print(f"{'backend':<10}{'pinocchio':>16}{'assemble':>16}{'solve':>16}{'step':>16}{'RTF':>8}  fell")
-        for row in measure_qp(backends, repeats=args.repeats):
+        print(f"{'backend':<17}{'pinocchio':>16}{'assemble':>16}{'solve':>16}{'step':>16}{'RTF':>8}  fell")
+        for row in measure_qp(backends, repeats=args.repeats, without_plan=args.no_plan):
             cells = "".join(
                 f"{row[f'{k}_median_us']:>8.0f} /{row[f'{k}_p90_us']:>6.0f}"
                 for k in ("pinocchio", "assemble", "solve", "step")
             )
-            print(f"{row['backend']:<10}{cells}{row['realtime_factor']:>8.2f}  {row['fell']}")
+            print(f"{row['backend']:<17}{cells}{row['realtime_factor']:>8.2f}  {row['fell']}")
     return 0
 
 

@@ -87,3 +87,23 @@ def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
     )
     candidates = a + s[:, None] * ab
     return candidates[int(np.argmin(np.linalg.norm(point - candidates, axis=1)))]
+
+
+def project_many(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
+    """``project`` for each of the points (M, 2) at once (the closest point of the polygon;
+    the point itself when inside)."""
+    points = np.asarray(points, dtype=float)
+    if len(hull) == 1:
+        return np.repeat(hull[:1], len(points), axis=0)
+    ab = np.roll(hull, -1, axis=0) - hull  # edges a -> b, (E, 2)
+    rel = points[:, None, :] - hull  # (M, E, 2)
+    along = rel[..., 0] * ab[:, 0] + rel[..., 1] * ab[:, 1]
+    s = np.clip(along / np.maximum(ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-18), 0.0, 1.0)
+    gap = rel - s[..., None] * ab  # point minus the closest point of every edge
+    nearest = np.argmin(gap[..., 0] ** 2 + gap[..., 1] ** 2, axis=1)
+    rows = np.arange(len(points))
+    out = points - gap[rows, nearest]
+    if len(hull) >= 3:  # outward normal (ab_y, -ab_x): inside where no edge has the point outside
+        inside = (rel[..., 0] * ab[:, 1] - rel[..., 1] * ab[:, 0] <= 0).all(axis=1)
+        out[inside] = points[inside]
+    return out

@@ -274,6 +274,16 @@ def test_convex_hull_agrees_with_qhull():
     np.testing.assert_allclose(support.convex_hull(np.array([[0, 0], [1, 1], [2, 2.0]])), [[0, 0], [2, 2]])
 
 
+def test_project_many_agrees_with_project():
+    """The batched projection returns, point by point, what ``project`` returns: the
+    point itself inside, the nearest boundary point outside (also for a segment)."""
+    rng = np.random.default_rng(3)
+    for hull in (support.convex_hull(rng.normal(size=(8, 2))), np.array([[0.0, 0.0], [1.0, 0.5]])):
+        points = 2.0 * rng.normal(size=(200, 2))
+        expected = np.array([support.project(p, hull) for p in points])
+        np.testing.assert_allclose(support.project_many(points, hull), expected, atol=1e-12)
+
+
 def test_shrink_past_the_centroid_keeps_a_valid_polygon():
     """Vertices nearer the centroid than the margin collapse onto it. Two neighbours doing so
     made a zero-length edge, whose NaN normal made ``signed_distance`` call inside points
@@ -315,10 +325,13 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
     """Horse-stance_pose between its two steps (50 Hz frames 100-190): the deep, wide stance
     holds both reference ankle rolls 14 mrad inside their limits, and the robot's loaded
     ankle roll presses past its stop (MuJoCo's limits are soft). With position bounds that
-    pull such a joint back inside within one control step the QP turns infeasible and the
-    robot falls within a second; with today's bounds it stands throughout."""
+    pull such a joint back inside within one control step the QP (without the ZMP-preview
+    CoM plan, which rides that out) turns infeasible and the robot falls within a second;
+    with today's bounds it stands throughout, with the plan or without."""
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl").resample(50).slice(100, 190)
-    traj = rollout(QPController(), motion)
+    assert rollout(QPController(), motion).elr == 1.0
+    without_plan = QPConfig(com_mpc=False)
+    traj = rollout(QPController(without_plan), motion)
     assert traj.elr == 1.0
     robot = QPController().robot
     rolls = [robot.joint_names.index(f"{side}_ankle_roll_joint") for side in ("left", "right")]
@@ -330,7 +343,7 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
     assert (margin(motion.dof_pos).min(axis=0) < 0.015).all()
     assert margin(traj.achieved.dof_pos).min() < 0.0
     monkeypatch.setattr("wbc.controller.cons.joint_acceleration_bounds", _one_step_pullback_bounds)
-    before = rollout(QPController(), motion)
+    before = rollout(QPController(without_plan), motion)
     assert before.fell and before.elr < 0.5 and before.stats["qp_failures"] > 0
 
 
@@ -419,8 +432,9 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
     """``stance_leg_hold``: a standing leg's posture target is its measured angles (the
     task only damps it), the swing legs and the upper body keep the reference. With the CoM
     weight x5 through steps, Horse-stance_pose seeds 6 and 9 finish the whole clip; the
-    default QP loses seed 6 at frame 161 after its first step (README)."""
-    qp = QPController(QPConfig(stance_leg_hold=True))
+    projection-path QP (no ZMP-preview plan, which this option predates) loses seed 6 at
+    frame 161 after its first step (README)."""
+    qp = QPController(QPConfig(stance_leg_hold=True, com_mpc=False))
     names = qp.robot.config.joint_names
     for side, chain in zip(("left", "right"), qp._leg_joints, strict=True):
         assert [names[j] for j in chain] == [
@@ -442,7 +456,7 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
 
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
     for seed in (6, 9):
-        config = QPConfig(stance_leg_hold=True, stepping_com_scale=5.0)
+        config = QPConfig(stance_leg_hold=True, stepping_com_scale=5.0, com_mpc=False)
         traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
         assert traj.elr == 1.0, seed
 
@@ -456,7 +470,7 @@ def test_com_centring_moves_the_target_between_the_robots_soles(standing):
     state = world.reset(
         standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0], np.zeros(3), np.zeros(3)
     )
-    config = QPConfig(com_centring=True)
+    config = QPConfig(com_centring=True, com_mpc=False)  # the blend as the projection path uses it
     qp = QPController(config)
     qp.reset(standing, state)
     qp.act(state, 0.0)
@@ -541,13 +555,34 @@ def test_zmp_preview_ends_capturable_when_the_reference_is_out_of_reach():
     assert 0.02 < com[-1, 0] < 0.1 and (foot[0] @ zmp.T <= foot[1][:, None] + 1e-4).all()
 
 
-def test_com_mpc_option_tracks_the_single_leg_kick():
-    """With the ZMP-preview CoM plan (an option), the QP still finishes the built-in front
-    kick, whose support changes from two feet to one and back, and keeps E_mpbpe small."""
+def test_zmp_plan_drives_the_com_through_the_single_leg_kick():
+    """The default QP's CoM comes from the ZMP-preview plan: through the built-in front
+    kick (two feet, one, two) every plan solves, no CoM target is projected instead, and
+    the kick is tracked to a few millimetres."""
     from motion.metrics import tracking_metrics
 
-    qp = QPController(QPConfig(com_mpc=True, com_weight=2000.0))
+    qp = QPController()
+    assert qp.config.com_mpc
     traj = rollout(qp, load_motion("front_kick"), seed=0, init_dof_noise=0.02)
     assert not traj.fell and traj.elr == 1.0
     assert tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"] < 10.0
-    assert qp.stats["mpc_failures"] == 0
+    assert qp.stats["mpc_failures"] == 0 and qp.stats["com_projected_steps"] == 0
+
+
+def test_refined_horse_stance_is_replayed_closer_by_pd(shared_data):
+    """``kungfubot motion refine``: the QP finishes Horse-stance_pose, and what the robot
+    did (within the joint limits, its measured contacts as the mask) is a reference PD
+    replay tracks closer than the original, globally and in contact."""
+    from wbc.refine import refine
+
+    motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
+    refined, report = refine(motion)
+    assert not report["fell"] and refined.num_frames == report["reference_frames"]
+    cfg = QPController().robot.config
+    assert (refined.dof_pos >= cfg.dof_lower).all() and (refined.dof_pos <= cfg.dof_upper).all()
+    assert set(np.unique(refined.contact_mask)) <= {0.0, 1.0}
+    original = track(motion.resample(50), "pd", seeds=1, init_dof_noise=0.02)["mean"]
+    replayed = track(refined, "pd", seeds=1, init_dof_noise=0.02)["mean"]
+    assert replayed["E_g_mpbpe_mm"] < original["E_g_mpbpe_mm"]
+    assert replayed["E_mpbpe_mm"] < original["E_mpbpe_mm"]
+    assert replayed["E_contact"] < 0.5 * original["E_contact"]

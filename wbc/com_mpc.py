@@ -90,28 +90,21 @@ class ZmpPreview:
             free = self._Pc @ x0 - com_ref[:, axis]  # c_k - c_ref,k at p = 0
             g_axis = w_c * self._Gc.T @ free - w_p * com_ref[:, axis] + w_T * self._g_T * (self._P_T @ x0)
             g[axis * N : (axis + 1) * N] = g_axis
-        rows, upper = [], []
-        for k, halfplanes in enumerate(supports):
-            if halfplanes is None:
-                continue
-            normals, offsets = halfplanes
-            block = np.zeros((len(normals), 2 * N))
-            block[:, k] = normals[:, 0]
-            block[:, N + k] = normals[:, 1]
-            rows.append(block)
-            upper.append(offsets)
-        last = next((h for h in reversed(supports) if h is not None), None)
-        if last is not None:
-            normals, offsets = last
-            block = np.zeros((len(normals), 2 * N))
-            block[:, :N] = np.outer(normals[:, 0], self._xi_T)
-            block[:, N:] = np.outer(normals[:, 1], self._xi_T)
+        steps = [k for k, halfplanes in enumerate(supports) if halfplanes is not None]
+        if steps:
+            normals = np.vstack([supports[k][0] for k in steps])
+            offsets = np.concatenate([supports[k][1] for k in steps])
+            column = np.repeat(steps, [len(supports[k][1]) for k in steps])
+            last_normals, last_offsets = supports[steps[-1]]
+            n_rows = len(offsets)
+            A = np.zeros((n_rows + len(last_offsets), 2 * N))
+            A[np.arange(n_rows), column] = normals[:, 0]  # p_k inside support k
+            A[np.arange(n_rows), N + column] = normals[:, 1]
+            # the capture point at the end inside the last support
+            A[n_rows:, :N] = np.outer(last_normals[:, 0], self._xi_T)
+            A[n_rows:, N:] = np.outer(last_normals[:, 1], self._xi_T)
             free = np.array([self._P_T @ np.array([com[a], com_vel[a]]) for a in range(2)])
-            rows.append(block)
-            upper.append(offsets - normals @ free)
-        if rows:
-            A = np.vstack(rows)
-            bu = np.concatenate(upper)
+            bu = np.concatenate([offsets, last_offsets - last_normals @ free])
         else:
             A, bu = np.zeros((0, 2 * N)), np.zeros(0)
         bl = np.full(len(bu), -DAQP_INF)

@@ -81,14 +81,18 @@ class QPConfig:
     # ZMP-preview CoM plan (``wbc.com_mpc``): the horizontal CoM acceleration comes from a
     # linear-inverted-pendulum plan whose ZMP stays in the support of the feet scheduled
     # over the horizon (the robot's feet where they stand, the reference's where they
-    # land) and that ends capturable; it replaces the projection into the support. An
-    # option: with ``com_weight`` 1000 (20 seeds) it finishes Horse-stance_pose on 18 of
-    # 20 (default 15) and Hooks_punch on 20, but Side_kick falls sooner (ELR 0.39 against
-    # 0.47): README, "A ZMP-preview CoM plan (an option)"
-    com_mpc: bool = False
+    # land) and that ends capturable; it replaces the projection into the support. The
+    # CoM task then has weight ``mpc_com_weight`` (its asks are feasible: the leg posture
+    # no longer outweighs them), and the reference CoM it plans towards is kept
+    # ``mpc_ref_margin`` inside each support, not on its edge. (20 seeds: Horse-stance_pose
+    # finishes 19 of 20 with it, 15 without; Charleston_dance ELR 0.44 against 0.35;
+    # Side_kick 0.40 against 0.47: README, "The ZMP-preview CoM plan")
+    com_mpc: bool = True
+    mpc_com_weight: float = 1000.0
     mpc_horizon: float = 1.0  # [s]
     mpc_dt: float = 0.05  # [s]
     mpc_margin: float = 0.01  # shrink the supports by this [m]
+    mpc_ref_margin: float = 0.06  # [m]
     mpc_zmp_weight: float = 1e-3
     mpc_zmp_rate_weight: float = 1e-2
     mpc_capture_weight: float = 10.0
@@ -105,7 +109,7 @@ class QPConfig:
     stance_leg_hold: bool = False
     stepping_com_scale: float = 1.0
     posture_kp: float = 200.0
-    com_weight: float = 20.0
+    com_weight: float = 20.0  # without the ZMP plan (com_mpc off)
     com_kp: float = 100.0
     pelvis_weight: float = 10.0
     torso_weight: float = 5.0
@@ -141,17 +145,21 @@ FIELDS_ADDED_LATER = {
     "com_centring": False,
     "backup_backend": "",
     "tangential_force_weight": 0.0,
+    "com_mpc": False,
 }
+UNRECORDED_BASE = {"com_mpc": False}
 
 
 def qp_config_from_json(record: str | None) -> QPConfig:
     """The ``QPConfig`` a residual checkpoint recorded for its base controller (JSON of
-    its fields, backend included); today's defaults where it recorded none. A field the
-    record predates takes its value from before it existed (``FIELDS_ADDED_LATER``), so
-    the base is the one the policy was trained over. Fields this version does not know are
-    an error: the base would silently differ from training."""
+    its fields, backend included). A field the record predates takes its value from
+    before it existed (``FIELDS_ADDED_LATER``), so the base is the one the policy was
+    trained over. Fields this version does not know are an error: the base would silently
+    differ from training. Checkpoints from before bases were recorded get today's defaults
+    without the ZMP-preview CoM plan (``UNRECORDED_BASE``): their scores were measured over
+    those, and the plan drives the CoM differently enough to unbalance their residuals."""
     if not record:
-        return QPConfig()
+        return QPConfig(**UNRECORDED_BASE)
     fields = json.loads(record)
     known = {f.name for f in dataclasses.fields(QPConfig)}
     unknown = sorted(set(fields) - known)
@@ -348,6 +356,7 @@ class QPController:
         self._polygon_key: tuple | None = None
         self._polygon = np.zeros((0, 2))
         self._halfplanes = None
+        self._mpc_hulls: dict[bytes, tuple] = {}
         self.solver.reset_warm_start()
         self.stats = {
             "steps": 0,
@@ -478,9 +487,8 @@ class QPController:
                 p.acc[joints] = 0.0
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
-        self.com_task.weight = self.config.com_weight * (
-            self.config.stepping_com_scale if self._stepping else 1.0
-        )
+        base_weight = self.config.mpc_com_weight if self.mpc is not None else self.config.com_weight
+        self.com_task.weight = base_weight * (self.config.stepping_com_scale if self._stepping else 1.0)
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
         staying = [i for i in range(len(self.feet)) if levels[i] > 0.0 and horizon[:, i].all()]
         if self.config.com_centring and len(staying) == len(self.feet) and self._dyn_for_targets is not None:
@@ -538,7 +546,7 @@ class QPController:
         lifts = [
             k + int(np.argmax(ahead[:, i])) if ahead[:, i].any() else last + 1 for i in range(len(self.feet))
         ]
-        hulls: dict[tuple, tuple] = {}  # one hull per distinct support in this plan
+        plan_sources = []
         for j in range(mpc.N):
             start = min(k + int(round(j * stride)), last)
             end = min(k + int(round((j + 1) * stride)), last)
@@ -553,19 +561,33 @@ class QPController:
                 )
             if not sources:  # a flight phase of the reference: the robot stays on its feet
                 sources = tuple(("now", i) for i in down)
+            plan_sources.append(sources)
+        supports: list = [None] * mpc.N
+        for sources in set(plan_sources):  # one hull per distinct support of the plan
             if not sources:
-                supports.append(None)
                 continue
-            if sources not in hulls:
-                corners = [
-                    now[src[1]] if src[0] == "now" else self._ref_corners[src[2], src[1]] for src in sources
-                ]
-                hull = support.shrink(support.convex_hull(np.vstack(corners)), cfg.mpc_margin)
-                hulls[sources] = (hull, support.halfplanes(hull))
-            hull, planes = hulls[sources]
-            supports.append(planes)
-            if planes is None or not np.all(planes[0] @ com_ref[j] <= planes[1]):
-                com_ref[j] = support.project(com_ref[j], hull)
+            steps = [j for j, s in enumerate(plan_sources) if s == sources]
+            corners = np.vstack(
+                [now[src[1]] if src[0] == "now" else self._ref_corners[src[2], src[1]] for src in sources]
+            )
+            # standing feet barely move between steps: reuse hulls of corners equal to 0.1 mm
+            key = np.round(corners, 4).tobytes()
+            if key not in self._mpc_hulls:
+                if len(self._mpc_hulls) > 512:
+                    self._mpc_hulls.clear()
+                hull = support.shrink(support.convex_hull(corners), cfg.mpc_margin)
+                inner = support.shrink(hull, cfg.mpc_ref_margin) if cfg.mpc_ref_margin > 0 else hull
+                self._mpc_hulls[key] = (support.halfplanes(hull), inner, support.halfplanes(inner))
+            planes, inner, inner_planes = self._mpc_hulls[key]
+            for j in steps:
+                supports[j] = planes
+            if inner_planes is None:
+                outside = steps
+            else:
+                inside = (inner_planes[0] @ com_ref[steps].T <= inner_planes[1][:, None]).all(axis=0)
+                outside = [j for j, ok in zip(steps, inside, strict=True) if not ok]
+            if outside:
+                com_ref[outside] = support.project_many(com_ref[outside], inner)
         stance = [i for i in range(len(self.feet)) if levels[i] > 0.0]
         ground = min(self._corner_heights(dyn, i).min() for i in stance) if stance else 0.0
         omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))

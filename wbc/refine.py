@@ -24,7 +24,9 @@ from wbc.controller import QPConfig, QPController
 
 
 def refine(motion: RobotMotion, config: QPConfig | None = None, source: str = "") -> tuple[RobotMotion, dict]:
-    controller = QPController(config)
+    """``config`` defaults to the QP without the ZMP-preview CoM plan: its motion is
+    smoother, and PD replays it closer than the original (README, Results)."""
+    controller = QPController(config or QPConfig(com_mpc=False))
     traj = rollout(controller, motion, progress=True)
     metrics = tracking_metrics(traj.achieved, traj.reference)
     report = {
@@ -57,13 +59,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("motion", help="motion file or built-in name")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--backend", default="proxqp", help="QP backend (proxqp, daqp, osqp, ...)")
+    parser.add_argument(
+        "--zmp-plan",
+        action="store_true",
+        help="track with the ZMP-preview CoM plan (the tracking default); without it (the refine "
+        "default) the QP's CoM follows the reference projected into the support, a smoother "
+        "motion that PD replays closer (README, Results)",
+    )
     args = parser.parse_args(argv)
     try:
         motion = load_motion(args.motion)
     except (MotionValidationError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    refined, report = refine(motion, QPConfig(backend=args.backend), source=args.motion)
+    config = QPConfig(backend=args.backend, com_mpc=args.zmp_plan)
+    refined, report = refine(motion, config, source=args.motion)
     refined.save(args.out)
     m = report["metrics"]
     print(f"refined {args.motion} -> {args.out}: {refined.num_frames} frames @ {refined.fps:g} fps")
