@@ -357,6 +357,9 @@ class QPController:
         self._polygon = np.zeros((0, 2))
         self._halfplanes = None
         self._mpc_hulls: dict[bytes, tuple] = {}
+        if self.mpc is not None:  # frame offsets of the plan's interval boundaries
+            stride = self.config.mpc_dt / self.dt
+            self._mpc_offsets = np.array([int(round(j * stride)) for j in range(self.mpc.N + 1)])
         self.solver.reset_warm_start()
         self.stats = {
             "steps": 0,
@@ -532,36 +535,31 @@ class QPController:
         the plan failed (the caller then projects the target as without it)."""
         dyn, cfg, mpc = self._dyn_for_targets, self.config, self.mpc
         last = self.motion.num_frames - 1
-        stride = cfg.mpc_dt / self.dt
         offset = target.pos[:2] - self.ref.com[k, :2]  # the centring's shift, kept over the horizon
-        com_ref = np.zeros((mpc.N, 2))
-        supports = []
-        now = []  # the corners the QP can load: those on the floor (a rolled foot keeps its edge)
+        starts = np.minimum(k + self._mpc_offsets[:-1], last)  # each interval's first frame
+        com_ref = self.ref.com[np.minimum(k + self._mpc_offsets[1:], last), :2] + offset
+        now, heights = [], []  # the corners the QP can load: on the floor (a rolled foot keeps its edge)
         for i in range(len(self.feet)):
-            on_floor = self._corner_heights(dyn, i) < cfg.touchdown_height
+            height = self._corner_heights(dyn, i)
+            on_floor = height < cfg.touchdown_height
             now.append(self._corner_positions(dyn, i)[on_floor if on_floor.any() else slice(None), :2])
+            heights.append(height.min())
         down = tuple(i for i in range(len(self.feet)) if levels[i] > 0.0)
         # a standing foot stays (where the robot's foot is) until the schedule first lifts it
-        ahead = self.schedule[k:] < 0.5
-        lifts = [
-            k + int(np.argmax(ahead[:, i])) if ahead[:, i].any() else last + 1 for i in range(len(self.feet))
-        ]
-        plan_sources = []
-        for j in range(mpc.N):
-            start = min(k + int(round(j * stride)), last)
-            end = min(k + int(round((j + 1) * stride)), last)
-            com_ref[j] = self.ref.com[end, :2] + offset
-            if j == 0:
-                sources = tuple(("now", i) for i in down)
-            else:
-                sources = tuple(
-                    ("now", i) if i in down and start < lifts[i] else ("ref", i, start)
-                    for i in range(len(self.feet))
-                    if self.schedule[start, i] >= 0.5
-                )
-            if not sources:  # a flight phase of the reference: the robot stays on its feet
-                sources = tuple(("now", i) for i in down)
-            plan_sources.append(sources)
+        ahead = self.schedule[k : starts[-1] + 1] < 0.5
+        lifts = np.where(ahead.any(axis=0), k + np.argmax(ahead, axis=0), last + 1)
+        scheduled = (self.schedule[starts] >= 0.5).tolist()
+        stays = ((starts[:, None] < lifts) & (levels > 0.0)).tolist()
+        start_list = starts.tolist()
+        plan_sources = [tuple(("now", i) for i in down)]
+        for j in range(1, mpc.N):
+            sources = tuple(
+                ("now", i) if stays[j][i] else ("ref", i, start_list[j])
+                for i in range(len(self.feet))
+                if scheduled[j][i]
+            )
+            # a flight phase of the reference: the robot stays on its feet
+            plan_sources.append(sources or plan_sources[0])
         supports: list = [None] * mpc.N
         for sources in set(plan_sources):  # one hull per distinct support of the plan
             if not sources:
@@ -588,8 +586,7 @@ class QPController:
                 outside = [j for j, ok in zip(steps, inside, strict=True) if not ok]
             if outside:
                 com_ref[outside] = support.project_many(com_ref[outside], inner)
-        stance = [i for i in range(len(self.feet)) if levels[i] > 0.0]
-        ground = min(self._corner_heights(dyn, i).min() for i in stance) if stance else 0.0
+        ground = min(heights[i] for i in down) if down else 0.0
         omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))
         plan = mpc.plan(dyn.com[:2], dyn.com_vel[:2], omega, com_ref, supports)
         if plan is None:
