@@ -586,3 +586,31 @@ def test_refined_horse_stance_is_replayed_closer_by_pd(shared_data):
     assert replayed["E_g_mpbpe_mm"] < original["E_g_mpbpe_mm"]
     assert replayed["E_mpbpe_mm"] < original["E_mpbpe_mm"]
     assert replayed["E_contact"] < 0.5 * original["E_contact"]
+
+
+def test_zmp_plan_supports_hold_only_corners_on_the_floor(standing, monkeypatch):
+    """A rolled stance foot (left ankle pitched 0.3 rad, heel or toe off the floor): the
+    plan's current support is built from the corners the QP can load, those within
+    ``touchdown_height`` of the floor. (With all four corners, the plan asked for a ZMP
+    beyond the real support, and Hooks_punch lost 11 of 20 seeds.)"""
+    world = World()
+    dof = standing.dof_pos[0].copy()
+    qp = QPController()
+    dof[qp.robot.joint_names.index("left_ankle_pitch_joint")] += 0.3
+    state = world.reset(standing.root_pos[0], standing.root_quat[0], dof, np.zeros(3), np.zeros(3))
+    qp.reset(standing, state)
+    plans = []
+    plan = qp.mpc.plan
+    monkeypatch.setattr(qp.mpc, "plan", lambda *args: plans.append(args[4]) or plan(*args))
+    qp.act(state, 0.0)
+    normals, offsets = plans[0][0]  # the support of the first interval
+    dyn = qp._dyn_for_targets
+    heights = qp._corner_heights(dyn, 0)
+    corners = qp._corner_positions(dyn, 0)[:, :2]
+    lifted, on_floor = heights >= qp.config.touchdown_height, heights < qp.config.touchdown_height
+    assert lifted.any() and on_floor.any()
+    # signed distance of each corner to the support's edges (> 0: outside)
+    outside = ((normals @ corners.T - offsets[:, None]) / np.linalg.norm(normals, axis=1)[:, None]).max(
+        axis=0
+    )
+    assert outside[lifted].max() > 0.03  # with all four corners: at most the 1 cm shrink
