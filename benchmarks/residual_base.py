@@ -1,7 +1,8 @@
 """``python -m benchmarks.residual_base CKPT MOTION [--seeds N] [--backends B ...]``.
 
 A residual policy trains over the env's QP (daqp backend); ``residual:CKPT`` rebuilds the
-base it recorded (checkpoints without the record: today's defaults, ProxQP). This runs the
+base it recorded (checkpoints without the record: today's defaults, ProxQP, without
+the ZMP-preview plan). This runs the
 same checkpoint over that base with each QP backend in turn and prints ELR and E_mpbpe per
 seed (initial joint noise 0.02 rad), to show how much the base's solver changes the result.
 """
