@@ -614,3 +614,23 @@ def test_zmp_plan_supports_hold_only_corners_on_the_floor(standing, monkeypatch)
         axis=0
     )
     assert outside[lifted].max() > 0.03  # with all four corners: at most the 1 cm shrink
+
+
+def test_an_infeasible_reference_step_is_not_taken(shared_data):
+    """Horse-stance_pose's second step (frames 190-212) has the reference's own ZMP up to
+    0.65 m outside the standing foot; its first step (70-100) stays within 0.1 m. Only the
+    second is skipped (the right foot stays down), none on the built-in kick, and seed 10,
+    which falls in the second step when it is taken, then finishes the clip."""
+    motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
+    skipped = QPController()
+    traj = rollout(skipped, motion, seed=10, init_dof_noise=0.02)
+    assert skipped.skipped_swings == [(1, 190, 212)]
+    assert skipped.schedule[190:212, 1].all() and not skipped.schedule[75:95, 1].any()
+    assert traj.elr == 1.0
+    taken = rollout(QPController(QPConfig(skip_swing_zmp=0.0)), motion, seed=10, init_dof_noise=0.02)
+    assert taken.fell and 180 < taken.achieved.num_frames < 260
+    kick, front_kick = QPController(), load_motion("front_kick")
+    kick.reset(
+        front_kick, World().reset(front_kick.root_pos[0], front_kick.root_quat[0], front_kick.dof_pos[0])
+    )
+    assert (kick.schedule[:, 1] < 0.5).any() and kick.skipped_swings == []  # its kick is feasible

@@ -96,6 +96,11 @@ class QPConfig:
     mpc_zmp_weight: float = 1e-3
     mpc_zmp_rate_weight: float = 1e-2
     mpc_capture_weight: float = 10.0
+    # A reference swing on one foot whose own ZMP leaves that foot's support by more than
+    # this [m] cannot be performed as retargeted: the foot stays down through it instead
+    # (<= 0: every swing is taken). Horse-stance_pose's second step (ZMP up to 0.65 m
+    # outside, torques 5x the limits) is one; 20 seeds: 20 of 20 finish with it, 19 without
+    skip_swing_zmp: float = 0.2
     touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
     posture_weight: float = 1.0
     leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
@@ -146,6 +151,7 @@ FIELDS_ADDED_LATER = {
     "backup_backend": "",
     "tangential_force_weight": 0.0,
     "com_mpc": False,
+    "skip_swing_zmp": 0.0,
 }
 UNRECORDED_BASE = {"com_mpc": False}
 
@@ -372,6 +378,7 @@ class QPController:
             "fallback_relaxed": 0,
             "fallback_pd": 0,
             "mpc_failures": 0,
+            "skipped_swings": len(self.skipped_swings),
         }
         self._timing = {"pinocchio": [], "assemble": [], "solve": []}
 
@@ -389,7 +396,33 @@ class QPController:
         kinematic = stance_mask(
             feet, sole, motion.fps, self.config.stance_max_speed, self.config.stance_max_height
         )
-        return ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
+        schedule = ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
+        self.skipped_swings = self._infeasible_swings(motion, schedule)
+        for foot, start, end in self.skipped_swings:
+            schedule[start:end, foot] = 1.0
+        return schedule
+
+    def _infeasible_swings(self, motion: RobotMotion, schedule: np.ndarray) -> list[tuple[int, int, int]]:
+        """``(foot, start, end)`` of the single-support swings that no robot can perform as
+        retargeted: the reference's own ZMP leaves its support by more than
+        ``skip_swing_zmp`` on some frame of the swing (``motion.feasibility``). The QP
+        keeps such a foot down; none where ``skip_swing_zmp`` <= 0."""
+        if self.config.skip_swing_zmp <= 0.0:
+            return []
+        from motion.feasibility import check_feasibility
+
+        outside = np.nan_to_num(check_feasibility(motion, self.robot).zmp_outside_m, nan=0.0)
+        skipped = []
+        for foot in range(len(self.feet)):
+            others = [j for j in range(len(self.feet)) if j != foot]
+            swing = np.concatenate([[False], schedule[:, foot] < 0.5, [False]])
+            edges = np.flatnonzero(np.diff(swing.astype(int)))
+            for start, end in zip(edges[::2], edges[1::2], strict=True):
+                inside_clip = start > 0 and end < len(schedule)
+                single_support = bool((schedule[start:end, others] >= 0.5).all())
+                if inside_clip and single_support and outside[start:end].max() > self.config.skip_swing_zmp:
+                    skipped.append((foot, int(start), int(end)))
+        return skipped
 
     def seed(self, seed: int) -> None:  # deterministic controller; accepted for the protocol
         pass
