@@ -84,7 +84,8 @@ class QPConfig:
     # land) and that ends capturable; it replaces the projection into the support. The
     # CoM task then has weight ``mpc_com_weight`` (its asks are feasible: the leg posture
     # no longer outweighs them), and the reference CoM it plans towards is kept
-    # ``mpc_ref_margin`` inside each support, not on its edge. (20 seeds: Horse-stance_pose
+    # ``mpc_ref_margin`` inside each support, not on its edge. (20 seeds, before
+    # ``skip_swing_zmp``: Horse-stance_pose
     # finishes 19 of 20 with it, 15 without; Charleston_dance ELR 0.44 against 0.35;
     # Side_kick 0.40 against 0.47: README, "The ZMP-preview CoM plan")
     com_mpc: bool = True
@@ -153,7 +154,7 @@ FIELDS_ADDED_LATER = {
     "com_mpc": False,
     "skip_swing_zmp": 0.0,
 }
-UNRECORDED_BASE = {"com_mpc": False}
+UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0}
 
 
 def qp_config_from_json(record: str | None) -> QPConfig:
@@ -162,8 +163,9 @@ def qp_config_from_json(record: str | None) -> QPConfig:
     before it existed (``FIELDS_ADDED_LATER``), so the base is the one the policy was
     trained over. Fields this version does not know are an error: the base would silently
     differ from training. Checkpoints from before bases were recorded get today's defaults
-    without the ZMP-preview CoM plan (``UNRECORDED_BASE``): their scores were measured over
-    those, and the plan drives the CoM differently enough to unbalance their residuals."""
+    without the ZMP-preview CoM plan and with every swing taken (``UNRECORDED_BASE``):
+    their scores were measured over those, and the plan drives the CoM differently enough
+    to unbalance their residuals."""
     if not record:
         return QPConfig(**UNRECORDED_BASE)
     fields = json.loads(record)
