@@ -24,6 +24,10 @@ DAQP_SOFT = 8
 
 
 class ZmpPreview:
+    """The plan over ``steps`` intervals of ``dt`` seconds; the cost weights are relative
+    to the CoM-tracking term. The pendulum matrices are rebuilt when ``w`` moves by over
+    1 %."""
+
     def __init__(
         self,
         steps: int,

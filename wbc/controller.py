@@ -85,9 +85,9 @@ class QPConfig:
     # CoM task then has weight ``mpc_com_weight`` (its asks are feasible: the leg posture
     # no longer outweighs them), and the reference CoM it plans towards is kept
     # ``mpc_ref_margin`` inside each support, not on its edge. (20 seeds, before
-    # ``skip_swing_zmp``: Horse-stance_pose
-    # finishes 19 of 20 with it, 15 without; Charleston_dance ELR 0.44 against 0.35;
-    # Side_kick 0.40 against 0.47: README, "The ZMP-preview CoM plan")
+    # ``skip_swing_zmp``: Horse-stance_pose finishes 19 of 20 with it, 15 without;
+    # Charleston_dance ELR 0.44 against 0.35; Side_kick 0.40 against 0.47: README, "The
+    # ZMP-preview CoM plan")
     com_mpc: bool = True
     mpc_com_weight: float = 1000.0
     mpc_horizon: float = 1.0  # [s]
