@@ -527,7 +527,7 @@ def test_zmp_preview_stops_a_capturable_com_inside_the_foot():
     def simulate(speed: float) -> tuple[np.ndarray, float]:
         c, v, worst = np.zeros(2), np.array([speed, 0.0]), -np.inf
         for _ in range(100):
-            zmp, _ = planner.plan(c, v, omega, np.zeros((20, 2)), [foot] * 20)
+            zmp = planner.plan(c, v, omega, np.zeros((20, 2)), [foot] * 20)
             worst = max(worst, float((foot[0] @ zmp[0] - foot[1]).max()))
             for _ in range(10):
                 acc = omega**2 * (c - zmp[0])
@@ -550,7 +550,8 @@ def test_zmp_preview_ends_capturable_when_the_reference_is_out_of_reach():
 
     omega = np.sqrt(9.81 / 0.7)
     planner, foot = ZmpPreview(20, 0.05), _square_support()
-    zmp, com = planner.plan(np.zeros(2), np.zeros(2), omega, np.tile([0.3, 0.0], (20, 1)), [foot] * 20)
+    zmp = planner.plan(np.zeros(2), np.zeros(2), omega, np.tile([0.3, 0.0], (20, 1)), [foot] * 20)
+    com = planner.com_path(np.zeros(2), np.zeros(2), zmp)
     assert zmp[0, 0] == pytest.approx(-0.1, abs=1e-4)  # pushes towards +x from the far edge
     assert 0.02 < com[-1, 0] < 0.1 and (foot[0] @ zmp.T <= foot[1][:, None] + 1e-4).all()
 

@@ -79,8 +79,8 @@ class ZmpPreview:
         omega: float,
         com_ref: np.ndarray,
         supports: list[tuple[np.ndarray, np.ndarray] | None],
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """ZMP plan (N, 2) and planned CoM (N, 2). ``com_ref`` (N, 2): the CoM to follow at
+    ) -> np.ndarray | None:
+        """ZMP plan (N, 2), None where daqp fails. ``com_ref`` (N, 2): the CoM to follow at
         the end of each interval; ``supports[k]``: half-planes (normals, offsets) of the
         support during interval k, or None (no foot down: the ZMP is free)."""
         import daqp
@@ -116,8 +116,11 @@ class ZmpPreview:
         x, _, flag, _ = daqp.solve(self._H, g, A, bu, bl, sense)
         if flag <= 0 or not np.all(np.isfinite(x)):
             return None
-        zmp = np.stack([x[:N], x[N:]], axis=1)
-        planned = np.stack(
+        return np.stack([x[:N], x[N:]], axis=1)
+
+    def com_path(self, com: np.ndarray, com_vel: np.ndarray, zmp: np.ndarray) -> np.ndarray:
+        """The CoM (N, 2) at the end of each interval under a ZMP plan, from the state the
+        last ``plan`` call used the pendulum frequency of."""
+        return np.stack(
             [self._Pc @ np.array([com[a], com_vel[a]]) + self._Gc @ zmp[:, a] for a in range(2)], axis=1
         )
-        return zmp, planned

@@ -322,6 +322,8 @@ class QPController:
         self.last_forces = np.zeros((len(self.feet), cons.CORNERS_PER_FOOT, 3))
         self.last_qdd = np.zeros(self.nv)
         self.last_tau = np.zeros(self.num_dof)
+        self._corner_state: np.ndarray | None = None
+        self._corner_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def _chain_joints(self, frame_id: int) -> np.ndarray:
         """Config indices of the actuated joints between the floating base and a frame."""
@@ -341,6 +343,9 @@ class QPController:
             )
             self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
+            self.skipped_swings = self._infeasible_swings(motion, self.schedule)
+            for foot, start, end in self.skipped_swings:
+                self.schedule[start:end, foot] = 1.0
             if self.mpc is not None:  # (T, feet, corners, 2): the reference's sole corners
                 self._ref_corners = np.stack(
                     [
@@ -398,11 +403,7 @@ class QPController:
         kinematic = stance_mask(
             feet, sole, motion.fps, self.config.stance_max_speed, self.config.stance_max_height
         )
-        schedule = ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
-        self.skipped_swings = self._infeasible_swings(motion, schedule)
-        for foot, start, end in self.skipped_swings:
-            schedule[start:end, foot] = 1.0
-        return schedule
+        return ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
 
     def _infeasible_swings(self, motion: RobotMotion, schedule: np.ndarray) -> list[tuple[int, int, int]]:
         """``(foot, start, end)`` of the single-support swings that no robot can perform as
@@ -487,13 +488,31 @@ class QPController:
         point = dyn.com[:2]
         if self.config.liftoff_capture_point:
             ground = min(self._corner_heights(dyn, i).min() for i in feet)
-            omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))
-            point = point + dyn.com_vel[:2] / omega
+            point = point + dyn.com_vel[:2] / self._pendulum_omega(dyn, ground)
         return support.signed_distance(point, self._support_polygon(dyn, feet)) <= 0.0
 
+    @staticmethod
+    def _pendulum_omega(dyn: DynamicsState, ground: float) -> float:
+        """``w = sqrt(g / h)`` of the linear inverted pendulum, ``h`` the CoM height over
+        ``ground`` (at least 0.2 m)."""
+        return float(np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2)))
+
+    def _corner_terms(self, dyn: DynamicsState, foot: int) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (4, 3) and heights (4,) of a foot's sole corners at ``dyn``'s
+        state, computed once per state: the schedule, the targets, the plan and the
+        assembly all ask for them."""
+        if self._corner_state is not dyn.q:  # holding q keeps its id from being reused
+            self._corner_state, self._corner_cache = dyn.q, {}
+        terms = self._corner_cache.get(foot)
+        if terms is None:
+            frame = self.feet[foot]
+            rot, pos = dyn.frame_rotation(frame), dyn.frame_position(frame)
+            terms = (self.corners[foot] @ rot.T + pos, self.corners[foot] @ rot[2] + pos[2])
+            self._corner_cache[foot] = terms
+        return terms
+
     def _corner_positions(self, dyn: DynamicsState, foot: int) -> np.ndarray:
-        frame = self.feet[foot]
-        return self.corners[foot] @ dyn.frame_rotation(frame).T + dyn.frame_position(frame)
+        return self._corner_terms(dyn, foot)[0]
 
     def _sole_centre(self, foot: int, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """Horizontal position of a foot's sole centre from its frame pose; ``pos`` (..., 3)
@@ -501,8 +520,7 @@ class QPController:
         return (pos + rot @ self._sole_centres[foot])[..., :2]
 
     def _corner_heights(self, dyn: DynamicsState, foot: int) -> np.ndarray:
-        frame = self.feet[foot]
-        return self.corners[foot] @ dyn.frame_rotation(frame)[2] + dyn.frame_position(frame)[2]
+        return self._corner_terms(dyn, foot)[1]
 
     # ------------------------------------------------------------------ targets
     def _set_targets(self, k: int, levels: np.ndarray) -> None:
@@ -621,13 +639,12 @@ class QPController:
                 outside = [j for j, ok in zip(steps, inside, strict=True) if not ok]
             if outside:
                 com_ref[outside] = support.project_many(com_ref[outside], inner)
-        ground = min(heights[i] for i in down) if down else 0.0
-        omega = np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2))
+        omega = self._pendulum_omega(dyn, min(heights[i] for i in down) if down else 0.0)
         plan = mpc.plan(dyn.com[:2], dyn.com_vel[:2], omega, com_ref, supports)
         if plan is None:
             self.stats["mpc_failures"] += 1
             return False
-        zmp = plan[0][0]
+        zmp = plan[0]
         target.pos[:2] = dyn.com[:2]
         target.vel[:2] = dyn.com_vel[:2]
         target.acc[:2] = omega**2 * (dyn.com[:2] - zmp)

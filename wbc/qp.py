@@ -3,7 +3,7 @@
 ``min_x 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub``. The default
 backend is ProxQP dense, created once and warm-started from the previous solution every
 control step; any qpsolvers backend (daqp, osqp, quadprog, ...) can be named instead.
-daqp is called through its own API (1.35-1.4x faster than through qpsolvers, with the
+daqp is called through its own API (about 1.5x faster than through qpsolvers, with the
 same solutions: ``python -m benchmarks.qp_floor``); the others through qpsolvers.
 """
 
