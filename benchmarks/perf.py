@@ -243,7 +243,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"  [{e[key + '_physics_share']:.2f}]"
             )
     if args.qp is not None:
-        import qpsolvers
+        from wbc.qp import import_qpsolvers
+
+        qpsolvers = import_qpsolvers()
 
         backends = args.qp or ["proxqp"] + [
             b for b in ("daqp", "osqp", "quadprog") if b in qpsolvers.available_solvers

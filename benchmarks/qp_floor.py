@@ -1,5 +1,5 @@
-"""``python -m benchmarks.qp_floor [--motion NAME] [--steps N]``: how far below the 0.5 ms
-QP step the issue's 100 us goal lies, and what no Python-side work can remove.
+"""``python -m benchmarks.qp_floor [--motion NAME] [--steps N] [--builds]``: how far below
+the 0.5 ms QP step the issue's 100 us goal lies, and what no Python-side work can remove.
 
 It records every QP of a closed-loop ProxQP rollout (front_kick by default), then
 re-solves that sequence alone, warm-started step to step as the controller does, with:
@@ -13,6 +13,11 @@ and times the Pinocchio terms of one step (``DynamicsState.compute``) against th
 ``computeAllTerms`` call at the same states. All in one run; the closed-loop split of
 ``kungfubot perf --qp`` runs the same code with the simulator in between, which costs
 cache misses on top (compare the two on one machine).
+
+``--builds`` instead compares proxsuite's three compiled builds (``motion.proxsuite_build``),
+each in its own process as only one can be loaded: per build, the median warm solve of
+the recorded sequence and how many distinct solution sequences (bit for bit) fresh
+solver objects return for it, with the heap moved between them. 1 means reproducible.
 """
 
 from __future__ import annotations
@@ -74,6 +79,74 @@ def _through_solver(
     return 1e6 * np.array(times), xs, inner
 
 
+def build_check(motion_name: str, steps: int, solvers: int = 12) -> dict:
+    """In this process: the recorded sequence solved by ``solvers`` fresh ProxQP solver
+    objects, each made after a differently sized allocation; the distinct digests of
+    their solution sequences and the pooled median solve [us]."""
+    import hashlib
+
+    from motion.proxsuite_build import loaded_build
+
+    problems, _, _ = record_problems(motion_name, steps)
+    digests, times, ballast = set(), [], []
+    for i in range(solvers):
+        ballast.append(np.zeros(1000 * i + 1))  # moves where the next solver's workspace lands
+        wall, xs, _ = _through_solver(problems, "proxqp")
+        times.extend(wall)
+        solved = [x if x is not None else np.full(1, np.nan) for x in xs]
+        digests.add(hashlib.sha256(np.concatenate(solved).tobytes()).hexdigest()[:12])
+    return {
+        "build": loaded_build(),
+        "problems": len(problems),
+        "solvers": solvers,
+        "distinct_solutions": len(digests),
+        "median_us": float(np.median(times)),
+    }
+
+
+def compare_builds(motion_name: str, steps: int) -> int:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from motion.proxsuite_build import BUILDS, ENV
+
+    rows = []
+    for build in BUILDS:
+        command = [
+            sys.executable,
+            "-m",
+            "benchmarks.qp_floor",
+            "--motion",
+            motion_name,
+            "--steps",
+            str(steps),
+        ]
+        out = subprocess.run(
+            [*command, "--build-check"],
+            env={**os.environ, ENV: build},
+            capture_output=True,
+            text=True,
+        )
+        if out.returncode != 0:
+            print(f"{build}: not available ({out.stderr.strip().splitlines()[-1:] or out.returncode})")
+            continue
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    if not rows:
+        return 1
+    print(
+        f"{rows[0]['problems']} QPs of a ProxQP rollout of {motion_name}, each build solving them"
+        f" with {rows[0]['solvers']} fresh solver objects"
+    )
+    print(f"{'build':10s} {'median solve [us]':>18s} {'vs generic':>11s} {'distinct solutions':>19s}")
+    generic = next((r["median_us"] for r in rows if r["build"] == "generic"), None)
+    for r in rows:
+        ratio = f"{r['median_us'] / generic:.2f}" if generic else "-"
+        print(f"{r['build']:10s} {r['median_us']:18.1f} {ratio:>11s} {r['distinct_solutions']:19d}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     import pinocchio as pin
 
@@ -81,7 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--motion", default="front_kick")
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=3, help="rounds of every solver; medians pooled")
+    parser.add_argument(
+        "--builds", action="store_true", help="compare proxsuite's builds: solve time and reproducibility"
+    )
+    parser.add_argument("--build-check", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.build_check:
+        import json
+
+        print(json.dumps(build_check(args.motion, args.steps)))
+        return 0
+    if args.builds:
+        return compare_builds(args.motion, args.steps)
 
     problems, states, controller = record_problems(args.motion, args.steps)
     n, n_eq, n_in = problems[0].H.shape[0], problems[0].A.shape[0], problems[0].C.shape[0]

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from proxsuite import proxqp
 
 from motion.config import assets_dir
 from motion.format import RobotMotion
+from motion.proxsuite_build import load_proxqp
 from motion.robot import RobotModel, default_robot
 
 
@@ -90,11 +90,12 @@ class Retargeter:
         self.model = self.robot.model
         self.data = self.model.createData()
         nv = self.model.nv
-        self.qp = proxqp.dense.QP(nv, 0, 0, True)
+        self._proxqp = load_proxqp()
+        self.qp = self._proxqp.dense.QP(nv, 0, 0, True)
         self.qp.settings.eps_abs = 1e-8
         self.qp.settings.verbose = False
         self._qp_ready = False
-        self._eq_qps: dict[int, proxqp.dense.QP] = {}
+        self._eq_qps: dict[int, object] = {}  # ProxQP dense solvers by equality count
 
     def robot_leg_length(self) -> float:
         q = self.robot.configuration(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(self.robot.num_dof))
@@ -182,12 +183,12 @@ class Retargeter:
                 rows = [3 * k + np.arange(3) for k in locks]
                 A = jac[np.concatenate(rows)]
                 b = np.concatenate([locks[k] - pos[k] for k in locks])
-                qp = self._eq_qps.setdefault(len(b), proxqp.dense.QP(model.nv, len(b), 0, True))
+                qp = self._eq_qps.setdefault(len(b), self._proxqp.dense.QP(model.nv, len(b), 0, True))
                 qp.settings.eps_abs = 1e-8
                 qp.settings.verbose = False
                 qp.init(H, g, A, b, None, None, None, lb, ub)
                 qp.solve()
-                if qp.results.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED:
+                if qp.results.info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED:
                     dq = qp.results.x
             if dq is None:
                 if not self._qp_ready:

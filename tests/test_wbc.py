@@ -137,6 +137,25 @@ def test_other_backend_is_selectable(standing):
         QPController(QPConfig(backend="no_such_solver"))
 
 
+def test_proxqp_solutions_do_not_depend_on_where_the_solver_lives():
+    """The same QP sequence (100 steps of a front_kick rollout) solved by fresh ProxQP
+    solver objects, each allocated after a differently sized array, gives the same bits
+    every time. proxsuite's vectorised builds fail this on most runs (two distinct
+    sequences out of twelve solvers), and a rollout near its balance limit turns such bits into a
+    different fall frame: ``motion.proxsuite_build`` loads the generic build instead."""
+    import os
+
+    from benchmarks.qp_floor import build_check
+    from motion.proxsuite_build import DEFAULT_BUILD, ENV
+
+    chosen = os.environ.get(ENV, DEFAULT_BUILD)
+    if chosen != "generic":
+        pytest.skip(f"${ENV}={chosen}: a build that is not meant to be reproducible")
+    result = build_check("front_kick", 100, solvers=12)
+    assert result["build"] == "generic"
+    assert result["distinct_solutions"] == 1
+
+
 def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
     """daqp is called through its own API (faster than through qpsolvers): on a real
     controller QP, with equalities, two-sided rows and infinite bounds, it returns

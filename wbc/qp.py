@@ -53,6 +53,17 @@ class QPResult:
     iterations: int = 0
 
 
+def import_qpsolvers():
+    """qpsolvers, imported after proxsuite's build is chosen (it imports proxsuite itself:
+    ``motion.proxsuite_build``)."""
+    from motion.proxsuite_build import load_proxqp
+
+    load_proxqp()
+    import qpsolvers
+
+    return qpsolvers
+
+
 class QPSolver:
     """A solver object reused across control steps (dimensions fixed at construction)."""
 
@@ -64,8 +75,9 @@ class QPSolver:
         self._initialised = False
         self._last: np.ndarray | None = None
         if backend == "proxqp":
-            from proxsuite import proxqp
+            from motion.proxsuite_build import load_proxqp
 
+            proxqp = load_proxqp()
             self._proxqp_mod = proxqp
             qp = proxqp.dense.QP(n, n_eq, n_in, True)
             qp.settings.eps_abs = eps
@@ -88,8 +100,7 @@ class QPSolver:
             self._daqp_sense = np.zeros(n + n_eq + n_in, dtype=np.intc)
             self._daqp_sense[n : n + n_eq] = DAQP_EQUALITY
         else:
-            import qpsolvers
-
+            qpsolvers = import_qpsolvers()
             if backend not in qpsolvers.available_solvers:
                 raise ValueError(
                     f"QP backend {backend!r} not installed; available: {qpsolvers.available_solvers}"
@@ -144,7 +155,7 @@ class QPSolver:
         return QPResult(x if ok else None, bool(ok), f"daqp exitflag {exitflag}", int(info["iterations"]))
 
     def _solve_qpsolvers(self, p: QPProblem) -> QPResult:
-        import qpsolvers
+        qpsolvers = import_qpsolvers()
 
         finite_u, finite_l = p.u < INF / 2, p.l > -INF / 2
         G = np.vstack([p.C[finite_u], -p.C[finite_l]])
