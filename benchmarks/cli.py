@@ -10,6 +10,7 @@ USAGE = """usage: kungfubot COMMAND ...
 commands:
   motion import SRC --out OUT.npz   convert a PBHC .pkl / retargeted .csv / .npz to a RobotMotion
   motion info FILE                  frames, fps, duration, root and joint ranges, validation
+  motion feasibility FILE           where the robot cannot perform it as given (torque, ZMP per window)
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
   track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND]), print metrics

@@ -86,6 +86,30 @@ def _process(args) -> int:
     return 1 if args.strict and not f["accepted"] else 0
 
 
+def _feasibility(motion: RobotMotion, args) -> str:
+    from motion.feasibility import check_feasibility, feasibility_windows
+
+    report = check_feasibility(motion)
+    window = max(int(round(args.window * motion.fps)), 1)
+    rows = feasibility_windows(report, motion.contact_mask, window, args.zmp_tolerance)
+    tol = f"{1000 * args.zmp_tolerance:.0f} mm"
+    lines = [
+        f"{args.file}: {motion.num_frames} frames @ {motion.fps:g} fps, windows of {window} frames",
+        f"{'frames':>11} {'torque > limit':>15} {'peak torque':>12} {'ZMP out > ' + tol:>17} {'single support':>15}",
+    ]
+    for r in rows:
+        lines.append(
+            f"{r['start']:5d}-{r['stop']:<5d} {r['torque_over']:15.0%} {r['torque_peak']:11.2f}x"
+            f" {r['zmp_out']:17.0%} {r['single_support']:15.0%}"
+        )
+    whole = feasibility_windows(report, motion.contact_mask, motion.num_frames, args.zmp_tolerance)[0]
+    lines.append(
+        f"{'all':>11} {whole['torque_over']:15.0%} {whole['torque_peak']:11.2f}x"
+        f" {whole['zmp_out']:17.0%} {whole['single_support']:15.0%}"
+    )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     from motion.io import load_motion, save_motion
 
@@ -126,6 +150,13 @@ def main(argv: list[str] | None = None) -> int:
     p_zmp.add_argument("--out", required=True, type=Path)
     p_zmp.add_argument("--margin", type=float, default=0.02, help="support shrink [m]")
     p_zmp.add_argument("--smooth", type=float, default=1e-4, help="weight of CoM acceleration")
+    p_feas = sub.add_parser(
+        "feasibility", help="where the robot cannot perform a motion as given: torque and ZMP per window"
+    )
+    p_feas.add_argument("file")
+    p_feas.add_argument("--fps", type=float, default=50.0, help="resample to this rate first")
+    p_feas.add_argument("--window", type=float, default=2.0, help="window length [s]")
+    p_feas.add_argument("--zmp-tolerance", type=float, default=0.05, help="ZMP outside by more than this [m]")
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     args = parser.parse_args(argv)
@@ -158,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{report.zmp_outside_after} frames; CoM moved {report.com_shift_mm_mean:.1f} mm mean, "
                 f"{report.com_shift_mm_max:.1f} mm max; IK residual {report.ik_residual_mm_mean:.1f} mm"
             )
+        elif args.command == "feasibility":
+            print(_feasibility(load_motion(args.file).resample(args.fps), args))
         elif args.command == "builtins":
             from motion.builtin import write_builtins
 

@@ -101,3 +101,30 @@ def check_feasibility(
         ratio[t] = np.abs(tau[robot.idx_v]) / robot.config.effort_limit
         flagged[t] |= bool(outside[t] > zmp_margin) or bool((ratio[t] > 1.0).any())
     return FeasibilityReport(zmp, outside, ratio, flagged)
+
+
+def feasibility_windows(
+    report: FeasibilityReport, contact_mask: np.ndarray, window: int, zmp_tolerance: float = 0.05
+) -> list[dict]:
+    """Per window of ``window`` frames: where a clip asks more than the robot can give.
+    ``torque_over``: fraction of frames with a joint torque above its effort limit;
+    ``torque_peak``: the largest ratio; ``zmp_out``: fraction of frames whose ZMP lies
+    more than ``zmp_tolerance`` [m] outside the support; ``single_support``: fraction of
+    frames with fewer than two feet in contact."""
+    peak = report.torque_ratio.max(axis=1)
+    outside = np.nan_to_num(report.zmp_outside_m, nan=-np.inf) > zmp_tolerance
+    single = (np.asarray(contact_mask) >= 0.5).sum(axis=1) < 2
+    rows = []
+    for start in range(0, len(peak), window):
+        part = slice(start, min(start + window, len(peak)))
+        rows.append(
+            {
+                "start": start,
+                "stop": part.stop,
+                "torque_over": float((peak[part] > 1.0).mean()),
+                "torque_peak": float(peak[part].max()),
+                "zmp_out": float(outside[part].mean()),
+                "single_support": float(single[part].mean()),
+            }
+        )
+    return rows

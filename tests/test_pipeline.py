@@ -136,6 +136,15 @@ def test_feasibility_passes_builtins_and_flags_an_impossible_sway():
     report = check_feasibility(sway)
     assert report.flagged.mean() > 0.5
     assert np.nanmax(report.zmp_outside_m) > 0.5
+    # per window (``kungfubot motion feasibility``): the sway is out of the feet on most
+    # frames of each window, the squat on none; both stand on two feet throughout
+    from motion.feasibility import feasibility_windows
+
+    sway_rows = feasibility_windows(report, sway.contact_mask, 50)
+    assert [(r["start"], r["stop"]) for r in sway_rows] == [(0, 50), (50, 100)]
+    assert all(r["zmp_out"] > 0.5 and r["single_support"] == 0.0 for r in sway_rows)
+    squat = feasibility_windows(check_feasibility(stand), stand.contact_mask, 50)
+    assert all(r["zmp_out"] == 0.0 and r["torque_over"] == 0.0 for r in squat)
 
 
 def test_stance_feet_targets_are_locked_where_they_touched_down():
