@@ -34,10 +34,20 @@ def _pd(arg: str) -> Controller:
 
 
 def _qp(arg: str) -> Controller:
-    """``qp`` (ProxQP) or ``qp:BACKEND`` with any installed qpsolvers backend (daqp, osqp, ...)."""
-    from wbc.controller import QPConfig, QPController
+    """``qp`` (ProxQP) or ``qp:BACKEND`` with any installed qpsolvers backend (daqp, osqp,
+    ...), optionally followed by QPConfig overrides: ``qp:daqp,anchor_time=0.1`` or
+    ``qp:mpc_com_weight=300``."""
+    from wbc.controller import QPConfig, QPController, qp_config_overrides
 
-    return QPController(QPConfig(backend=arg or "proxqp"))
+    items = [item for item in arg.split(",") if item]
+    backends = [item for item in items if "=" not in item]
+    if len(backends) > 1:
+        raise ControllerSpecError(f"qp takes one backend, got {backends}")
+    try:
+        overrides = qp_config_overrides([item for item in items if "=" in item])
+    except ValueError as exc:
+        raise ControllerSpecError(str(exc)) from exc
+    return QPController(QPConfig(**{"backend": backends[0] if backends else "proxqp", **overrides}))
 
 
 def _rl(arg: str) -> Controller:

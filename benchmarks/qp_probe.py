@@ -19,7 +19,6 @@ control rate than the robot config's 50 Hz.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import itertools
 import sys
 from pathlib import Path
@@ -31,18 +30,12 @@ INIT_DOF_NOISE = 0.02  # initial joint perturbation of every rollout [rad]
 
 
 def _parse_overrides(items: list[str]) -> dict:
-    from wbc.controller import QPConfig
+    from wbc.controller import qp_config_overrides
 
-    fields = {f.name: f.type for f in dataclasses.fields(QPConfig)}
-    out = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        if key not in fields:
-            raise SystemExit(f"unknown QPConfig field {key!r}; known: {', '.join(sorted(fields))}")
-        out[key] = {"bool": lambda v: v.lower() in ("1", "true", "yes"), "str": str}.get(fields[key], float)(
-            value
-        )
-    return out
+    try:
+        return qp_config_overrides(items)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
 
 
 def task_costs(controller) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
@@ -106,7 +99,8 @@ def _trace(
     wrench = np.zeros(6)
     print(
         f"{'frame':>5} {'mask':>9} {'ref ZMP':>8} {'ref tau':>8} {'foot err L/R mm':>16} {'load L/R N':>12}"
-        f" {'CoM':>6} {'CoP':>6} {'CoM-L':>6}  (mm to support, <0 inside)  events"
+        f" {'CoM':>6} {'CoP':>6} {'CoM-L':>6} {'CoM-R':>6} {'level L/R':>10} {'sole z L/R mm':>14} {'ref z L/R':>10}"
+        "  (CoM, CoP, CoM-L, CoM-R: mm to support, <0 inside)  events"
     )
     previous = dict(controller.stats)
     for k in range(min(stop, ref.num_frames - 1)):
@@ -126,10 +120,14 @@ def _trace(
                 cop += wrench[0] * d.contact[i].pos[:2]
                 load += wrench[0]
             cop /= max(load, 1e-9)
-            soles = []
+            soles, sole_z = [], []
             for body in feet:
                 b = world.model.body(body).id
-                soles.append((corners[body] @ d.xmat[b].reshape(3, 3).T + d.xpos[b])[:, :2])
+                points = corners[body] @ d.xmat[b].reshape(3, 3).T + d.xpos[b]
+                soles.append(points[:, :2])
+                sole_z.append(1000 * points[:, 2].min())
+            ref_z = [1000 * (ref_feet[k, j, 2] + corners[body][:, 2].min()) for j, body in enumerate(feet)]
+            levels = controller.last_levels
             both = support.convex_hull(np.vstack(soles))
             mujoco.mj_comPos(world.model, d)
             com = d.subtree_com[1][:2]  # body 1: the pelvis, root of the whole robot
@@ -142,7 +140,10 @@ def _trace(
                 f" {feasibility.torque_ratio[k].max():8.2f} {foot_err[0]:8.0f}{foot_err[1]:8.0f}"
                 f" {state.foot_force[0]:6.0f}{state.foot_force[1]:6.0f}"
                 f" {1000 * support.signed_distance(com, both):6.0f} {1000 * support.signed_distance(cop, both):6.0f}"
-                f" {1000 * support.signed_distance(com, support.convex_hull(soles[0])):6.0f}  {events or ''}"
+                f" {1000 * support.signed_distance(com, support.convex_hull(soles[0])):6.0f}"
+                f" {1000 * support.signed_distance(com, support.convex_hull(soles[1])):6.0f}"
+                f" {levels[0]:5.2f}{levels[1]:5.2f} {sole_z[0]:7.0f}{sole_z[1]:7.0f} {ref_z[0]:5.0f}{ref_z[1]:5.0f}"
+                f"  {events or ''}"
             )
             if tasks:
                 print(_task_line(controller))

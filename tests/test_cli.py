@@ -71,6 +71,18 @@ def test_unknown_controller_is_a_clear_error():
         make_controller("onnx:missing.onnx")
 
 
+def test_qp_spec_takes_a_backend_and_config_overrides():
+    from benchmarks.controllers import ControllerSpecError, make_controller
+
+    qp = make_controller("qp:daqp,anchor_time=0.1,com_mpc=0")
+    assert (qp.config.backend, qp.config.anchor_time, qp.config.com_mpc) == ("daqp", 0.1, False)
+    assert make_controller("qp:mpc_com_weight=300").config.backend == "proxqp"
+    with pytest.raises(ControllerSpecError, match="unknown QPConfig field 'no_such_field'"):
+        make_controller("qp:no_such_field=1")
+    with pytest.raises(ControllerSpecError, match="one backend"):
+        make_controller("qp:daqp,osqp")
+
+
 def test_console_script_runs_perf():
     done = subprocess.run(
         [sys.executable, "-m", "benchmarks", "perf", "--steps", "50", "--repeats", "1"],

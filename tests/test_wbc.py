@@ -561,6 +561,30 @@ def test_zmp_preview_stops_a_capturable_com_inside_the_foot():
     assert 0.01 < outside < 0.05
 
 
+def test_anchoring_keeps_the_reference_balance_about_the_robot_feet(standing):
+    """The standing reference moved 8 cm forward of where the robot stands: tracked as it
+    is, the CoM leans 5 cm towards it in 1.2 s (the reference CoM is in front of the
+    robot's feet); anchored (``anchor_time``), the reference is taken about the robot's
+    feet (anchor -8 cm) and the CoM stays put."""
+    shifted = replace(standing, root_pos=standing.root_pos + [0.08, 0.0, 0.0])
+    moved, anchors = [], []
+    for anchor_time in (0.0, 0.1):
+        world = World()
+        state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0])
+        qp = QPController(QPConfig(anchor_time=anchor_time))
+        qp.reset(shifted, state)
+        state = world.step(qp.act(state, 0.0))
+        start = qp._dyn_for_targets.com[:2].copy()
+        for k in range(1, 60):
+            state = world.step(qp.act(state, k * world.control_dt))
+        assert not world.has_fallen(state)
+        moved.append(qp._dyn_for_targets.com[:2] - start)
+        anchors.append(qp._anchor.copy())
+    assert moved[0][0] > 0.03
+    assert np.linalg.norm(moved[1]) < 0.005
+    np.testing.assert_allclose(anchors[1], [-0.08, 0.0], atol=0.002)
+
+
 def test_zmp_preview_ends_capturable_when_the_reference_is_out_of_reach():
     """A reference CoM 0.3 m outside the foot: the plan moves the ZMP to the edge towards
     it, and its capture point at the end of the horizon is inside the foot (the terminal

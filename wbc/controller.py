@@ -102,6 +102,12 @@ class QPConfig:
     # (<= 0: every swing is taken). Horse-stance_pose's second step (ZMP up to 0.65 m
     # outside, torques 5x the limits) is one; 20 seeds: 20 of 20 finish with it, 19 without
     skip_swing_zmp: float = 0.2
+    # Reference anchoring: the reference's world-frame targets (CoM, swing feet, the plan's
+    # landing supports, the centring's soles) shifted horizontally by the standing feet's
+    # offset from the reference's, low-passed over ``anchor_time`` [s]: where the robot
+    # stands away from the reference's feet, the reference's balance is kept about the
+    # robot's own feet (0: off)
+    anchor_time: float = 0.0
     touchdown_height: float = 0.01  # a scheduled foot within this of the floor counts as landed [m]
     posture_weight: float = 1.0
     leg_posture_scale: float = 1.0  # posture weight of the 12 leg joints relative to the rest
@@ -155,6 +161,20 @@ FIELDS_ADDED_LATER = {
     "skip_swing_zmp": 0.0,
 }
 UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0}
+
+
+def qp_config_overrides(items: list[str]) -> dict:
+    """``["KEY=VALUE", ...]`` as QPConfig field values, typed by the fields (ValueError
+    naming an unknown field)."""
+    fields = {f.name: f.type for f in dataclasses.fields(QPConfig)}
+    out = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise ValueError(f"unknown QPConfig field {key!r}; known: {', '.join(sorted(fields))}")
+        parse = {"bool": lambda v: v.lower() in ("1", "true", "yes"), "str": str}.get(fields[key], float)
+        out[key] = parse(value)
+    return out
 
 
 def qp_config_from_json(record: str | None) -> QPConfig:
@@ -370,6 +390,7 @@ class QPController:
         self._polygon = np.zeros((0, 2))
         self._halfplanes = None
         self._mpc_hulls: dict[bytes, tuple] = {}
+        self._anchor = np.zeros(2)
         if self.mpc is not None:  # frame offsets of the plan's interval boundaries
             stride = self.config.mpc_dt / self.dt
             self._mpc_offsets = np.array([int(round(j * stride)) for j in range(self.mpc.N + 1)])
@@ -523,9 +544,26 @@ class QPController:
         return self._corner_terms(dyn, foot)[1]
 
     # ------------------------------------------------------------------ targets
+    def _update_anchor(self, k: int, levels: np.ndarray) -> None:
+        dyn = self._dyn_for_targets
+        standing = [i for i in range(len(self.feet)) if levels[i] > 0.0]
+        if self.config.anchor_time <= 0.0 or dyn is None or not standing:
+            return
+        offset = np.mean(
+            [
+                self._sole_centre(i, dyn.frame_position(self.feet[i]), dyn.frame_rotation(self.feet[i]))
+                - self._ref_soles[k, i]
+                for i in standing
+            ],
+            axis=0,
+        )
+        self._anchor += min(self.dt / self.config.anchor_time, 1.0) * (offset - self._anchor)
+
     def _set_targets(self, k: int, levels: np.ndarray) -> None:
         ref = self.ref
         k = min(k, len(ref.q) - 1)
+        self._update_anchor(k, levels)
+        anchor = self._anchor
         p = self.posture.target
         p.pos = ref.q[k, self._jq]
         p.vel = ref.v[k, self._jv]
@@ -543,6 +581,7 @@ class QPController:
                 p.acc[joints] = 0.0
         c = self.com_task.target
         c.pos, c.vel, c.acc = ref.com[k].copy(), ref.com_vel[k].copy(), ref.com_acc[k].copy()
+        c.pos[:2] += anchor
         base_weight = self.config.mpc_com_weight if self.mpc is not None else self.config.com_weight
         self.com_task.weight = base_weight * (self.config.stepping_com_scale if self._stepping else 1.0)
         horizon = self.schedule[k : k + self._preview_frames + 1] >= 0.5
@@ -576,7 +615,7 @@ class QPController:
         for i, task in enumerate(self.swing_tasks):
             pos, rot, vel, acc = ref.frames[self.feet[i]]
             task.target.pos, task.target.rot, task.target.vel, task.target.acc = (
-                pos[k],
+                pos[k] + (anchor[0], anchor[1], 0.0),
                 rot[k],
                 vel[k],
                 acc[k],
@@ -619,7 +658,10 @@ class QPController:
                 continue
             steps = [j for j, s in enumerate(plan_sources) if s == sources]
             corners = np.vstack(
-                [now[src[1]] if src[0] == "now" else self._ref_corners[src[2], src[1]] for src in sources]
+                [
+                    now[src[1]] if src[0] == "now" else self._ref_corners[src[2], src[1]] + self._anchor
+                    for src in sources
+                ]
             )
             # standing feet barely move between steps: reuse hulls of corners equal to 0.1 mm
             key = np.round(corners, 4).tobytes()
@@ -660,7 +702,7 @@ class QPController:
         ]
         error = max(
             float(np.hypot(*(ref_sole - robot_sole)))
-            for ref_sole, robot_sole in zip(self._ref_soles[k], robot_soles, strict=True)
+            for ref_sole, robot_sole in zip(self._ref_soles[k] + self._anchor, robot_soles, strict=True)
         )
         span = max(cfg.centring_error_high - cfg.centring_error_low, 1e-9)
         centred = min(max((error - cfg.centring_error_low) / span, 0.0), 1.0)
