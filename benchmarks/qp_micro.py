@@ -3,6 +3,8 @@ against the alternative it replaced, timed in one run (ratios are what to compar
 absolute figures move with the machine's load).
 
 * the support polygon's hull of 8 sole corners: monotone chain against Qhull;
+* a polygon's vertex successors (``motion.support``, some 15 times a step with the ZMP
+  plan): slice concatenation against ``np.roll``;
 * mirroring the 29 x 29 mass matrix Pinocchio fills in its upper triangle: index copy
   against ``np.triu``;
 * one Pinocchio frame accessor through the bindings (why ``DynamicsState`` reads each
@@ -32,6 +34,13 @@ def main() -> int:
     qhull = _us(lambda: points[ConvexHull(points).vertices], 5000)
     print(
         f"hull of 8 points     monotone chain {chain:6.1f} us   Qhull   {qhull:6.1f} us   ratio {qhull / chain:4.1f}"
+    )
+
+    hull = support.convex_hull(points)
+    rolled = _us(lambda: np.roll(hull, -1, axis=0), 20000)
+    sliced = _us(lambda: support._next(hull), 20000)
+    print(
+        f"vertex successors    concatenate    {sliced:6.1f} us   np.roll {rolled:6.1f} us   ratio {rolled / sliced:4.1f}"
     )
 
     robot = default_robot()

@@ -33,6 +33,16 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     return np.array(hull)
 
 
+def _next(vertices: np.ndarray) -> np.ndarray:
+    """Each vertex's successor around the polygon (``np.roll(v, -1, 0)``, several times
+    cheaper for a handful of rows)."""
+    return np.concatenate((vertices[1:], vertices[:1]))
+
+
+def _previous(vertices: np.ndarray) -> np.ndarray:
+    return np.concatenate((vertices[-1:], vertices[:-1]))
+
+
 def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     """Move every vertex towards the centroid by ``margin`` (keeps at least the centroid)."""
     centre = hull.mean(axis=0)
@@ -41,14 +51,14 @@ def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     scale = np.clip((dist - margin) / np.maximum(dist, 1e-12), 0.0, 1.0)
     shrunk = centre + d * scale
     # vertices that reached the centroid coincide: drop repeats, so no edge has zero length
-    distinct = np.linalg.norm(shrunk - np.roll(shrunk, 1, axis=0), axis=1) > 1e-12
+    distinct = np.linalg.norm(shrunk - _previous(shrunk), axis=1) > 1e-12
     return shrunk[distinct] if distinct.any() else shrunk[:1]
 
 
 def _outward_normals(hull: np.ndarray) -> np.ndarray:
     """Per edge ``v_i -> v_i+1`` of a counter-clockwise polygon, its outward normal (edge
     length, not normalised)."""
-    edges = np.roll(hull, -1, axis=0) - hull
+    edges = _next(hull) - hull
     return np.stack([edges[:, 1], -edges[:, 0]], axis=1)
 
 
@@ -81,7 +91,7 @@ def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
         if np.all(np.einsum("ij,ij->i", point - hull, _outward_normals(hull)) <= 0):
             return point.copy()
     a = hull  # the closest point of every edge a -> b at once; the first of the nearest wins
-    ab = np.roll(hull, -1, axis=0) - a
+    ab = _next(hull) - a
     s = np.clip(
         np.einsum("ij,ij->i", point - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18), 0.0, 1.0
     )
@@ -95,7 +105,7 @@ def project_many(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     if len(hull) == 1:
         return np.repeat(hull[:1], len(points), axis=0)
-    ab = np.roll(hull, -1, axis=0) - hull  # edges a -> b, (E, 2)
+    ab = _next(hull) - hull  # edges a -> b, (E, 2)
     rel = points[:, None, :] - hull  # (M, E, 2)
     along = rel[..., 0] * ab[:, 0] + rel[..., 1] * ab[:, 1]
     s = np.clip(along / np.maximum(ab[:, 0] ** 2 + ab[:, 1] ** 2, 1e-18), 0.0, 1.0)
