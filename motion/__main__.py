@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -107,6 +108,19 @@ def _feasibility(motion: RobotMotion, args) -> str:
         f"{'all':>11} {whole['torque_over']:15.0%} {whole['torque_peak']:11.2f}x"
         f" {whole['zmp_out']:17.0%} {whole['single_support']:15.0%}"
     )
+    outside = np.nan_to_num(report.zmp_outside_m, nan=-np.inf) > args.zmp_tolerance
+    single = (motion.contact_mask >= 0.5).sum(axis=1) < 2
+    lines.append(
+        f"ZMP out > {tol} on {int(outside.sum())} frames, {int((outside & single).sum())} of them in single support"
+    )
+    over = (report.torque_ratio > 1.0).sum(axis=0)
+    worst = [j for j in np.argsort(-over, kind="stable")[:4] if over[j] > 0]
+    if worst:
+        names = motion.joint_names
+        lines.append(
+            "joints over their limit (frames, peak): "
+            + ", ".join(f"{names[j]} ({over[j]}, {report.torque_ratio[:, j].max():.2f}x)" for j in worst)
+        )
     return "\n".join(lines)
 
 
@@ -119,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     p_import.add_argument("src")
     p_import.add_argument("--out", required=True, type=Path, help="output .npz (or .csv / .pkl)")
     p_import.add_argument("--fps", type=float, help="resample to this rate")
+    p_import.add_argument(
+        "--speed", type=float, help="play back this many times as fast (0.5: half speed, twice as long)"
+    )
     p_import.add_argument("--frames", help="keep frames START:STOP (after resampling), e.g. 0:140")
     p_info = sub.add_parser("info", help="summary and validation of a motion file or built-in name")
     p_info.add_argument("file")
@@ -164,6 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "import":
             motion = load_motion(args.src)
+            if args.speed is not None:
+                if args.speed <= 0:
+                    raise ValueError(f"--speed must be positive, got {args.speed}")
+                motion = dataclasses.replace(motion, fps=motion.fps * args.speed).resample(motion.fps)
             if args.fps:
                 motion = motion.resample(args.fps)
             if args.frames:
@@ -196,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
 
             for path in write_builtins(args.out_dir):
                 print(f"wrote {path}")
-    except (MotionValidationError, FileNotFoundError, KeyError) as exc:
+    except (MotionValidationError, FileNotFoundError, KeyError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     return 0

@@ -37,6 +37,16 @@ def test_motion_import_and_info(shared_data, tmp_path, capsys):
     cut, full = RobotMotion.load(prefix), motion.resample(50.0)
     assert cut.num_frames == 130 and cut.fps == 50.0
     np.testing.assert_allclose(cut.dof_pos, full.dof_pos[10:140])
+    # half speed: twice as long at the same rate, every other frame the original's, and
+    # joint speeds halved
+    slow = tmp_path / "slow.npz"
+    assert main(["motion", "import", str(out), "--speed", "0.5", "--out", str(slow)]) == 0
+    half = RobotMotion.load(slow)
+    assert half.fps == 30.0 and half.num_frames == 2 * motion.num_frames - 1
+    np.testing.assert_allclose(half.dof_pos[::2], motion.dof_pos, atol=1e-9)
+    assert np.abs(half.dof_vel).mean() == pytest.approx(0.5 * np.abs(motion.dof_vel).mean(), rel=0.05)
+    assert main(["motion", "import", str(out), "--speed", "0", "--out", str(slow)]) == 1
+    assert "--speed must be positive" in capsys.readouterr().err
 
 
 def test_motion_info_reports_invalid_file(tmp_path, capsys):
