@@ -310,7 +310,8 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
     assert PolicyController(tmp_path / "changed.pt").qp.config.com_weight == 33.0
     del changed["base_qp"]  # checkpoints from before the record: today's defaults, no ZMP plan
     torch.save(changed, tmp_path / "old.pt")
-    assert PolicyController(tmp_path / "old.pt").qp.config == QPConfig(com_mpc=False, skip_swing_zmp=0.0)
+    unrecorded = QPConfig(com_mpc=False, skip_swing_zmp=0.0, skip_swing_share=0.0)
+    assert PolicyController(tmp_path / "old.pt").qp.config == unrecorded
     assert QPConfig().com_mpc
     with pytest.raises(ValueError, match="no_such_field"):
         qp_config_from_json(json.dumps({"no_such_field": 1.0}))

@@ -662,8 +662,8 @@ def test_zmp_plan_supports_hold_only_corners_on_the_floor(standing, monkeypatch)
 
 def test_an_infeasible_reference_step_is_not_taken(shared_data):
     """Horse-stance_pose's second step (frames 190-212) has the reference's own ZMP up to
-    0.65 m outside the standing foot; its first step (70-100) stays within 0.1 m. Only the
-    second is skipped (the right foot stays down), none on the built-in kick, and seed 10,
+    0.65 m outside the standing foot; its first step (70-100) peaks at 0.19 m and is over
+    5 cm out on 20 % of its frames only. Only the second is skipped (the right foot stays down), none on the built-in kick, and seed 10,
     which falls in the second step when it is taken, then finishes the clip."""
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
     skipped = QPController()
@@ -671,10 +671,49 @@ def test_an_infeasible_reference_step_is_not_taken(shared_data):
     assert skipped.skipped_swings == [(1, 190, 212)]
     assert skipped.schedule[190:212, 1].all() and not skipped.schedule[75:95, 1].any()
     assert traj.elr == 1.0
-    taken = rollout(QPController(QPConfig(skip_swing_zmp=0.0)), motion, seed=10, init_dof_noise=0.02)
+    every_step = QPConfig(skip_swing_zmp=0.0, skip_swing_share=0.0)
+    taken = rollout(QPController(every_step), motion, seed=10, init_dof_noise=0.02)
     assert taken.fell and 180 < taken.achieved.num_frames < 260
     kick, front_kick = QPController(), load_motion("front_kick")
     kick.reset(
         front_kick, World().reset(front_kick.root_pos[0], front_kick.root_quat[0], front_kick.dof_pos[0])
     )
     assert (kick.schedule[:, 1] < 0.5).any() and kick.skipped_swings == []  # its kick is feasible
+
+
+def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
+    """``infeasible_swings`` on a schedule with four right-foot swings over a standing left
+    foot and one swing of both feet: a 0.3 m spike (peak rule), 8 cm outside on 40 % of
+    the frames (share rule), 8 cm on 20 % and 4 cm throughout (neither), and the
+    two-feet flight (never: no foot stands)."""
+    from wbc.controller import infeasible_swings
+
+    schedule = np.ones((120, 2))
+    outside = np.full(120, np.nan)  # no stance on some frames: nan
+    swings = {"spike": (10, 20), "often": (30, 40), "rare": (50, 60), "low": (70, 80)}
+    for start, end in swings.values():
+        schedule[start:end, 1] = 0.0
+        outside[start:end] = -0.02
+    outside[15] = 0.3
+    outside[30:34] = 0.08
+    outside[50:52] = 0.08
+    outside[70:80] = 0.04
+    schedule[95:100] = 0.0
+    found = infeasible_swings(schedule, outside, peak=0.2, share=0.25, share_zmp=0.05)
+    assert found == [(1, 10, 20), (1, 30, 40)]
+    assert infeasible_swings(schedule, outside, peak=0.2, share=0.0) == [(1, 10, 20)]
+    assert infeasible_swings(schedule, outside, peak=0.0, share=0.25) == [(1, 30, 40)]
+    assert infeasible_swings(schedule, outside, peak=0.2, share=0.25, share_zmp=0.03)[-1] == (1, 70, 80)
+
+
+def test_charleston_kicks_that_cannot_be_performed_are_not_taken(shared_data):
+    """Most of Charleston_dance's kicks have the reference's ZMP over 5 cm outside the
+    standing foot on a quarter of their frames or more. Kept down, the robot gets from
+    frame 465 (seed 0; 0.39-0.46 of the clip over 20 seeds) to past frame 650
+    (0.67-0.68), at the price of not kicking."""
+    motion = load_motion(shared_data / "pbhc_motions" / "Charleston_dance.pkl")
+    qp = QPController()
+    kept_down = rollout(qp, motion, seed=0, init_dof_noise=0.02)
+    assert len(qp.skipped_swings) > 10
+    taken = rollout(QPController(QPConfig(skip_swing_share=0.0)), motion, seed=0, init_dof_noise=0.02)
+    assert taken.achieved.num_frames < 500 < 650 < kept_down.achieved.num_frames

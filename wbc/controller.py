@@ -102,6 +102,13 @@ class QPConfig:
     # (<= 0: every swing is taken). Horse-stance_pose's second step (ZMP up to 0.65 m
     # outside, torques 5x the limits) is one; 20 seeds: 20 of 20 finish with it, 19 without
     skip_swing_zmp: float = 0.2
+    # ... nor one whose ZMP is more than ``skip_swing_share_zmp`` [m] outside on at least
+    # this share of its frames (<= 0: off): infeasible throughout, not in a spike. Most of
+    # Charleston_dance's kicks are (25-85 % of their frames); Horse-stance_pose's first
+    # step is not (20 %). 20 seeds: Charleston_dance ELR 0.68 with it, 0.44 without; the
+    # other PBHC clips unchanged (README, "Infeasible reference steps are not taken")
+    skip_swing_share: float = 0.25
+    skip_swing_share_zmp: float = 0.05
     # Reference anchoring: the reference's world-frame targets (CoM, swing feet, the plan's
     # landing supports, the centring's soles) shifted horizontally by the standing feet's
     # offset from the reference's, low-passed over ``anchor_time`` [s]: where the robot
@@ -159,8 +166,34 @@ FIELDS_ADDED_LATER = {
     "tangential_force_weight": 0.0,
     "com_mpc": False,
     "skip_swing_zmp": 0.0,
+    "skip_swing_share": 0.0,
 }
-UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0}
+UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0, "skip_swing_share": 0.0}
+
+
+def infeasible_swings(
+    schedule: np.ndarray, zmp_outside: np.ndarray, peak: float, share: float = 0.0, share_zmp: float = 0.05
+) -> list[tuple[int, int, int]]:
+    """``(foot, start, end)`` of each swing inside the clip, on one foot while the others
+    stand (``schedule`` (T, feet), 1: stance), whose ZMP distance outside the support
+    (``zmp_outside`` (T,), nan: none) exceeds ``peak`` [m] on some frame, or exceeds
+    ``share_zmp`` on at least ``share`` of its frames (``peak`` / ``share`` <= 0: that
+    test is off)."""
+    outside = np.nan_to_num(np.asarray(zmp_outside, dtype=float), nan=0.0)
+    feet = schedule.shape[1]
+    found = []
+    for foot in range(feet):
+        others = [j for j in range(feet) if j != foot]
+        swing = np.concatenate([[False], schedule[:, foot] < 0.5, [False]])
+        edges = np.flatnonzero(np.diff(swing.astype(int)))
+        for start, end in zip(edges[::2], edges[1::2], strict=True):
+            inside_clip = start > 0 and end < len(schedule)
+            single_support = bool((schedule[start:end, others] >= 0.5).all())
+            far = peak > 0.0 and outside[start:end].max() > peak
+            often = share > 0.0 and (outside[start:end] > share_zmp).mean() >= share
+            if inside_clip and single_support and (far or often):
+                found.append((foot, int(start), int(end)))
+    return found
 
 
 def qp_config_overrides(items: list[str]) -> dict:
@@ -428,25 +461,17 @@ class QPController:
 
     def _infeasible_swings(self, motion: RobotMotion, schedule: np.ndarray) -> list[tuple[int, int, int]]:
         """``(foot, start, end)`` of the single-support swings that no robot can perform as
-        retargeted: the reference's own ZMP leaves its support by more than
-        ``skip_swing_zmp`` on some frame of the swing (``motion.feasibility``). The QP
-        keeps such a foot down; none where ``skip_swing_zmp`` <= 0."""
-        if self.config.skip_swing_zmp <= 0.0:
+        retargeted (``infeasible_swings`` on the reference's own ZMP, from
+        ``motion.feasibility``). The QP keeps such a foot down."""
+        cfg = self.config
+        if cfg.skip_swing_zmp <= 0.0 and cfg.skip_swing_share <= 0.0:
             return []
         from motion.feasibility import check_feasibility
 
-        outside = np.nan_to_num(check_feasibility(motion, self.robot).zmp_outside_m, nan=0.0)
-        skipped = []
-        for foot in range(len(self.feet)):
-            others = [j for j in range(len(self.feet)) if j != foot]
-            swing = np.concatenate([[False], schedule[:, foot] < 0.5, [False]])
-            edges = np.flatnonzero(np.diff(swing.astype(int)))
-            for start, end in zip(edges[::2], edges[1::2], strict=True):
-                inside_clip = start > 0 and end < len(schedule)
-                single_support = bool((schedule[start:end, others] >= 0.5).all())
-                if inside_clip and single_support and outside[start:end].max() > self.config.skip_swing_zmp:
-                    skipped.append((foot, int(start), int(end)))
-        return skipped
+        outside = check_feasibility(motion, self.robot).zmp_outside_m
+        return infeasible_swings(
+            schedule, outside, cfg.skip_swing_zmp, cfg.skip_swing_share, cfg.skip_swing_share_zmp
+        )
 
     def seed(self, seed: int) -> None:  # deterministic controller; accepted for the protocol
         pass
