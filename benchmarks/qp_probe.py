@@ -8,12 +8,15 @@ for seed 0 without noise (``--trace-seed S``: seed S's initial joint noise) and 
 contact mask and its ZMP margin and peak torque ratio (``check_feasibility``), the robot's
 foot errors, the floor load per foot, the distances of the CoM and of the measured CoP
 (from MuJoCo's contacts) to the robot's real double support (negative: inside), and of
-the CoM to the left foot alone; with ``--trace-tasks`` also each task's cost at the
+the CoM to each foot alone, each foot's force-bound level, and the lowest sole corner of
+the robot's and the reference's feet; with ``--trace-tasks`` also each task's cost at the
 applied solution and the CoM's horizontal acceleration asked for against delivered.
 ``--grid`` runs every combination of the listed
 ``QPConfig`` values (on top of ``--set``) and prints one row per combination: ELR and
 E_mpbpe per seed and their means. ``--control-hz`` runs the world (and the QP) at another
-control rate than the robot config's 50 Hz.
+control rate than the robot config's 50 Hz. ``--swings`` instead lists each motion's
+single-support swings with the reference ZMP's peak and share outside the standing foot,
+the peak torque ratio, and whether the QP's rules skip them.
 """
 
 from __future__ import annotations
@@ -152,6 +155,39 @@ def _trace(
             break
 
 
+def _swing_table(motion, config) -> str:
+    """Per single-support swing of the QP's schedule (before any skip): frames, foot, the
+    reference ZMP's peak distance outside the standing foot and the share of frames over
+    ``skip_swing_share_zmp``, the peak torque ratio, and whether today's rules skip it."""
+    from motion.feasibility import check_feasibility
+    from sim.world import World
+    from wbc.controller import QPController, infeasible_swings
+
+    ref = motion.resample(World().control_hz)
+    controller = QPController(config)
+    controller.reset(ref, World().reset(ref.root_pos[0], ref.root_quat[0], ref.dof_pos[0]))
+    schedule = controller._reference_schedule(ref)
+    report = check_feasibility(ref)
+    outside = np.nan_to_num(report.zmp_outside_m, nan=0.0)
+    torque = report.torque_ratio.max(axis=1)
+    # every single-support swing: the share test with a share of 0+ and no distance
+    every = infeasible_swings(schedule, report.zmp_outside_m, 0.0, 1e-9, -np.inf)
+    skipped = set(controller.skipped_swings)
+    cut = config.skip_swing_share_zmp
+    lines = [
+        f"{motion.name}: {len(every)} single-support swings, {len(skipped)} skipped",
+        f"{'frames':>11} {'foot':>5} {'ZMP peak out':>13} {f'share > {1000 * cut:.0f} mm':>14} {'peak torque':>12}  skipped",
+    ]
+    for foot, start, end in sorted(every, key=lambda s: s[1]):
+        part = slice(start, end)
+        lines.append(
+            f"{start:5d}-{end:<5d} {controller.robot.config.feet_bodies[foot].split('_')[0]:>5}"
+            f" {1000 * outside[part].max():10.0f} mm"
+            f" {(outside[part] > cut).mean():13.0%} {torque[part].max():11.2f}x  {'yes' if (foot, start, end) in skipped else ''}"
+        )
+    return "\n".join(lines)
+
+
 def _rollout_job(job: tuple[str, dict, int, int | None]) -> tuple[float, float, dict]:
     from motion.io import load_motion
     from motion.metrics import tracking_metrics
@@ -192,6 +228,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--trace-every", type=int, default=3, help="trace every N-th control step")
     parser.add_argument(
+        "--swings",
+        action="store_true",
+        help="list each motion's single-support swings: ZMP peak and share outside, torque, skipped",
+    )
+    parser.add_argument(
         "--control-hz",
         type=int,
         help="world control rate (default: the robot config's 50 Hz; must divide the physics rate)",
@@ -202,6 +243,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     motions = expand_motions(args.motions)
     base = _parse_overrides(args.set)
+    if args.swings:
+        for motion_arg in motions:
+            print(_swing_table(load_motion(motion_arg), QPConfig(**base)))
+        return 0
     pool = None
     if args.workers > 1:
         import multiprocessing
