@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -123,6 +124,30 @@ def measure_retarget(frames: int = 300) -> dict:
     }
 
 
+def measure_locked_retarget(motion_path: str, iteration_caps: tuple[int, ...] = (100, 10000)) -> dict:
+    """Hard-foot-locked IK of a clip's own FK points with its contact mask as stance, once per
+    cap on the locked step's iterations (``RetargetConfig.lock_max_iter``; 10000 is ProxQP's
+    default). A PBHC clip's feet slide while its mask says stance, so locking them makes
+    some frames unreachable: wall time per cap, and whether the results are identical."""
+    from motion.io import load_motion
+    from motion.retarget import RetargetConfig, Retargeter
+
+    motion = load_motion(motion_path).resample(50.0)
+    stance = (motion.contact_mask >= 0.5).astype(float)
+    out: dict = {"frames": motion.num_frames}
+    results = []
+    for cap in iteration_caps:
+        retargeter = Retargeter(
+            RetargetConfig(skeleton=None, scale=1.0, hard_foot_lock=True, lock_max_iter=cap)
+        )
+        points = retargeter.robot_points(motion)
+        start = time.perf_counter()
+        results.append(retargeter.retarget(points, motion.fps, stance=stance).motion.dof_pos)
+        out[f"cap_{cap}_s"] = time.perf_counter() - start
+    out["identical"] = all(np.array_equal(results[0], r) for r in results[1:])
+    return out
+
+
 def measure_env(
     num_envs: int = 8, steps: int = 200, motion_name: str = "slow_squat", repeats: int = 1
 ) -> dict:
@@ -226,6 +251,16 @@ def main(argv: list[str] | None = None) -> int:
             f"\nretargeting (front_kick, {rt['frames']} frames, robot FK targets): "
             f"{rt['frames_per_s']:.0f} frames/s, mean residual {rt['residual_mm']:.2f} mm"
         )
+        clip = Path(__file__).resolve().parents[2] / "shared/data/pbhc_motions/Horse-stance_pose.pkl"
+        if clip.exists():
+            lk = measure_locked_retarget(str(clip))
+            print(
+                f"hard-locked IK of Horse-stance_pose ({lk['frames']} frames): locked step capped at 100"
+                f" iterations {lk['cap_100_s']:.2f} s, at ProxQP's default 10000 {lk['cap_10000_s']:.2f} s"
+                f" (ratio {lk['cap_10000_s'] / lk['cap_100_s']:.0f}x), results identical: {lk['identical']}"
+            )
+        else:
+            print(f"hard-locked IK: skipped ({clip} not found)")
     if args.env:
         e = measure_env(args.envs, repeats=args.repeats)
         print(

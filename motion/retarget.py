@@ -49,6 +49,9 @@ class RetargetConfig:
     first_frame_iterations: int = 60
     locked_foot_weight: float = 20.0  # weight multiplier of a standing foot's targets
     hard_foot_lock: bool = False  # standing feet stay exactly where they landed (IK equality rows)
+    # iterations of the locked IK step: a reachable lock solves in 1-3, and an unreachable
+    # one (feet locked beyond the legs' reach) falls back to the soft step after these
+    lock_max_iter: int = 100
     weights: dict[str, float] = field(default_factory=dict)  # overrides of assets/retarget.toml
 
 
@@ -183,9 +186,12 @@ class Retargeter:
                 rows = [3 * k + np.arange(3) for k in locks]
                 A = jac[np.concatenate(rows)]
                 b = np.concatenate([locks[k] - pos[k] for k in locks])
-                qp = self._eq_qps.setdefault(len(b), self._proxqp.dense.QP(model.nv, len(b), 0, True))
-                qp.settings.eps_abs = 1e-8
-                qp.settings.verbose = False
+                qp = self._eq_qps.get(len(b))
+                if qp is None:  # one solver per number of locked rows, made once
+                    qp = self._eq_qps[len(b)] = self._proxqp.dense.QP(model.nv, len(b), 0, True)
+                    qp.settings.eps_abs = 1e-8
+                    qp.settings.verbose = False
+                    qp.settings.max_iter = self.config.lock_max_iter  # ProxQP's default: 10000
                 qp.init(H, g, A, b, None, None, None, lb, ub)
                 qp.solve()
                 if qp.results.info.status == self._proxqp.QPSolverOutput.PROXQP_SOLVED:
