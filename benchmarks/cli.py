@@ -13,7 +13,7 @@ commands:
   motion feasibility FILE           where the robot cannot perform it as given (torque, ZMP per window)
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
-  track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND]), print metrics
+  track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND][,KEY=VALUE...]), print metrics
   train MOTION [--residual] [--envs N] (--minutes M | --steps S) [--out DIR] [--resume DIR]
                                     PBHC PPO (or a residual over the QP); checkpoints + progress.csv
   bench [--quick] [--motions ...] [--controllers ...] [--workers N]

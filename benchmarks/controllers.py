@@ -1,4 +1,5 @@
-"""Controller specs on the command line: ``pd``, ``onnx:PATH``, ``qp[:BACKEND]``."""
+"""Controller specs on the command line: ``pd``, ``onnx:PATH``, ``qp[:BACKEND][,KEY=VALUE...]``
+(QPConfig overrides), ``rl:CKPT``, ``residual:CKPT``."""
 
 from __future__ import annotations
 

@@ -177,15 +177,18 @@ def main(argv: list[str] | None = None) -> int:
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     args = parser.parse_args(argv)
+    if args.command == "import" and args.speed is not None and args.speed <= 0:
+        print(f"error: --speed must be positive, got {args.speed}", file=sys.stderr)
+        return 1
 
     try:
         if args.command == "import":
             motion = load_motion(args.src)
-            if args.speed is not None:
-                if args.speed <= 0:
-                    raise ValueError(f"--speed must be positive, got {args.speed}")
-                motion = dataclasses.replace(motion, fps=motion.fps * args.speed).resample(motion.fps)
-            if args.fps:
+            if args.speed is not None:  # one resampling, to --fps or the clip's own rate
+                motion = dataclasses.replace(motion, fps=motion.fps * args.speed).resample(
+                    args.fps or motion.fps
+                )
+            elif args.fps:
                 motion = motion.resample(args.fps)
             if args.frames:
                 start, _, stop = args.frames.partition(":")
@@ -217,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
             for path in write_builtins(args.out_dir):
                 print(f"wrote {path}")
-    except (MotionValidationError, FileNotFoundError, KeyError, ValueError) as exc:
+    except (MotionValidationError, FileNotFoundError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     return 0

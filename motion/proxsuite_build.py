@@ -60,6 +60,7 @@ def _import_build(module_name: str) -> types.ModuleType:
     package = types.ModuleType("proxsuite")
     package.__path__ = list(spec.submodule_search_locations)
     package.__file__ = spec.origin
+    package.__spec__, package.__loader__ = spec, spec.loader  # (reloading it is not supported)
     sys.modules["proxsuite"] = package
     try:
         implementation = importlib.import_module(f"proxsuite.{module_name}")
@@ -68,6 +69,7 @@ def _import_build(module_name: str) -> types.ModuleType:
         raise
     package._submodule = implementation
     package.__getattr__ = lambda name: getattr(implementation, name)  # as proxsuite's own
+    package.__dir__ = lambda: dir(implementation)
     return package
 
 

@@ -140,8 +140,8 @@ def test_other_backend_is_selectable(standing):
 def test_proxqp_solutions_do_not_depend_on_where_the_solver_lives():
     """The same QP sequence (100 steps of a front_kick rollout) solved by fresh ProxQP
     solver objects, each allocated after a differently sized array, gives the same bits
-    every time. proxsuite's vectorised builds fail this on most runs (two distinct
-    sequences out of twelve solvers), and a rollout near its balance limit turns such bits into a
+    every time. proxsuite's vectorised builds fail this in some processes and not in
+    others (two distinct sequences out of twelve solvers in most of ours), and a rollout near its balance limit turns such bits into a
     different fall frame: ``motion.proxsuite_build`` loads the generic build instead."""
     import os
 
@@ -699,6 +699,7 @@ def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
     outside[50:52] = 0.08
     outside[70:80] = 0.04
     schedule[95:100] = 0.0
+    outside[95:100] = 0.5  # the peak rule would fire, were it not for the missing stance
     found = infeasible_swings(schedule, outside, peak=0.2, share=0.25, share_zmp=0.05)
     assert found == [(1, 10, 20), (1, 30, 40)]
     assert infeasible_swings(schedule, outside, peak=0.2, share=0.0) == [(1, 10, 20)]

@@ -167,6 +167,8 @@ FIELDS_ADDED_LATER = {
     "com_mpc": False,
     "skip_swing_zmp": 0.0,
     "skip_swing_share": 0.0,
+    "skip_swing_share_zmp": 0.05,
+    "anchor_time": 0.0,
 }
 UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0, "skip_swing_share": 0.0}
 
@@ -205,8 +207,16 @@ def qp_config_overrides(items: list[str]) -> dict:
         key, _, value = item.partition("=")
         if key not in fields:
             raise ValueError(f"unknown QPConfig field {key!r}; known: {', '.join(sorted(fields))}")
-        parse = {"bool": lambda v: v.lower() in ("1", "true", "yes"), "str": str}.get(fields[key], float)
-        out[key] = parse(value)
+        kind = fields[key]
+        if kind == "bool":
+            word = value.strip().lower()
+            if word not in ("1", "true", "yes", "on", "0", "false", "no", "off"):
+                raise ValueError(
+                    f"QPConfig field {key!r} is a bool: expected 1/0, true/false, yes/no or on/off, got {value!r}"
+                )
+            out[key] = word in ("1", "true", "yes", "on")
+        else:
+            out[key] = {"str": str, "int": int}.get(kind, float)(value)
     return out
 
 
@@ -396,6 +406,7 @@ class QPController:
             )
             self._hand_refs = [self.ref.relative(f, self.pelvis) for f in self.hands]
             self.schedule = self._reference_schedule(motion)
+            self._ref_stance = self.schedule >= 0.5  # before the skips: where the reference stands
             self.skipped_swings = self._infeasible_swings(motion, self.schedule)
             for foot, start, end in self.skipped_swings:
                 self.schedule[start:end, foot] = 1.0
@@ -424,6 +435,7 @@ class QPController:
         self._halfplanes = None
         self._mpc_hulls: dict[bytes, tuple] = {}
         self._anchor = np.zeros(2)
+        self.last_levels = np.zeros(len(self.feet))
         if self.mpc is not None:  # frame offsets of the plan's interval boundaries
             stride = self.config.mpc_dt / self.dt
             self._mpc_offsets = np.array([int(round(j * stride)) for j in range(self.mpc.N + 1)])
@@ -570,8 +582,11 @@ class QPController:
 
     # ------------------------------------------------------------------ targets
     def _update_anchor(self, k: int, levels: np.ndarray) -> None:
+        """Low-pass the anchor towards the mean offset of the robot's standing soles from
+        the reference's. Only feet that stand in both count: a foot held down through a
+        skipped swing, or while its lift-off waits, stands where the reference's moves."""
         dyn = self._dyn_for_targets
-        standing = [i for i in range(len(self.feet)) if levels[i] > 0.0]
+        standing = [i for i in range(len(self.feet)) if levels[i] > 0.0 and self._ref_stance[k, i]]
         if self.config.anchor_time <= 0.0 or dyn is None or not standing:
             return
         offset = np.mean(
@@ -824,6 +839,7 @@ class QPController:
         dyn = self.dyn.compute(q, v)
         t1 = time.perf_counter()
         levels = self._contact_schedule(state, k, dyn)
+        self.last_levels = levels
         self._dyn_for_targets = dyn
         self._set_targets(k, levels)
         problem = self._assemble(dyn, levels)
@@ -863,7 +879,6 @@ class QPController:
             return self._pd_hold(k)
         self.last_qdd, self.last_tau = qdd, np.clip(tau, -self.effort, self.effort)
         self.last_forces = forces.reshape(len(self.feet), cons.CORNERS_PER_FOOT, 3)
-        self.last_levels = levels
         # joint impedance around the QP's prediction for the middle of the control period
         dt = self.dt
         qdd_j = qdd[self._jv]
