@@ -161,17 +161,16 @@ def _swing_table(motion, config) -> str:
     ``skip_swing_share_zmp``, the peak torque ratio, and whether today's rules skip it."""
     from motion.feasibility import check_feasibility
     from sim.world import World
-    from wbc.controller import QPController, infeasible_swings
+    from wbc.controller import QPController, single_support_swings
 
     ref = motion.resample(World().control_hz)
     controller = QPController(config)
     controller.reset(ref, World().reset(ref.root_pos[0], ref.root_quat[0], ref.dof_pos[0]))
-    schedule = controller._reference_schedule(ref)
+    schedule = controller._ref_stance.astype(float)  # the reference's, before any skip
     report = check_feasibility(ref)
     outside = np.nan_to_num(report.zmp_outside_m, nan=0.0)
     torque = report.torque_ratio.max(axis=1)
-    # every single-support swing: the share test with a share of 0+ and no distance
-    every = infeasible_swings(schedule, report.zmp_outside_m, 0.0, 1e-9, -np.inf)
+    every = single_support_swings(schedule)
     skipped = set(controller.skipped_swings)
     cut = config.skip_swing_share_zmp
     lines = [

@@ -88,7 +88,7 @@ def _process(args) -> int:
 
 
 def _feasibility(motion: RobotMotion, args) -> str:
-    from motion.feasibility import check_feasibility, feasibility_windows
+    from motion.feasibility import check_feasibility, feasibility_windows, frame_flags
 
     report = check_feasibility(motion)
     window = max(int(round(args.window * motion.fps)), 1)
@@ -108,8 +108,7 @@ def _feasibility(motion: RobotMotion, args) -> str:
         f"{'all':>11} {whole['torque_over']:15.0%} {whole['torque_peak']:11.2f}x"
         f" {whole['zmp_out']:17.0%} {whole['single_support']:15.0%}"
     )
-    outside = np.nan_to_num(report.zmp_outside_m, nan=-np.inf) > args.zmp_tolerance
-    single = (motion.contact_mask >= 0.5).sum(axis=1) < 2
+    _, outside, single = frame_flags(report, motion.contact_mask, args.zmp_tolerance)
     lines.append(
         f"ZMP out > {tol} on {int(outside.sum())} frames, {int((outside & single).sum())} of them in single support"
     )

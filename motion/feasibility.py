@@ -103,6 +103,17 @@ def check_feasibility(
     return FeasibilityReport(zmp, outside, ratio, flagged)
 
 
+def frame_flags(
+    report: FeasibilityReport, contact_mask: np.ndarray, zmp_tolerance: float = 0.05
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame: the peak torque ratio (T,), whether the ZMP lies more than
+    ``zmp_tolerance`` [m] outside the support (T,), and whether fewer than two feet are in
+    contact (T,)."""
+    outside = np.nan_to_num(report.zmp_outside_m, nan=-np.inf) > zmp_tolerance
+    single = (np.asarray(contact_mask) >= 0.5).sum(axis=1) < 2
+    return report.torque_ratio.max(axis=1), outside, single
+
+
 def feasibility_windows(
     report: FeasibilityReport, contact_mask: np.ndarray, window: int, zmp_tolerance: float = 0.05
 ) -> list[dict]:
@@ -111,9 +122,7 @@ def feasibility_windows(
     ``torque_peak``: the largest ratio; ``zmp_out``: fraction of frames whose ZMP lies
     more than ``zmp_tolerance`` [m] outside the support; ``single_support``: fraction of
     frames with fewer than two feet in contact."""
-    peak = report.torque_ratio.max(axis=1)
-    outside = np.nan_to_num(report.zmp_outside_m, nan=-np.inf) > zmp_tolerance
-    single = (np.asarray(contact_mask) >= 0.5).sum(axis=1) < 2
+    peak, outside, single = frame_flags(report, contact_mask, zmp_tolerance)
     rows = []
     for start in range(0, len(peak), window):
         part = slice(start, min(start + window, len(peak)))

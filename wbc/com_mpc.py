@@ -19,8 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-DAQP_INF = 1e30
-DAQP_SOFT = 8
+from wbc.qp import DAQP_INF, DAQP_SOFT
 
 
 class ZmpPreview:

@@ -173,15 +173,9 @@ FIELDS_ADDED_LATER = {
 UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0, "skip_swing_share": 0.0}
 
 
-def infeasible_swings(
-    schedule: np.ndarray, zmp_outside: np.ndarray, peak: float, share: float = 0.0, share_zmp: float = 0.05
-) -> list[tuple[int, int, int]]:
-    """``(foot, start, end)`` of each swing inside the clip, on one foot while the others
-    stand (``schedule`` (T, feet), 1: stance), whose ZMP distance outside the support
-    (``zmp_outside`` (T,), nan: none) exceeds ``peak`` [m] on some frame, or exceeds
-    ``share_zmp`` on at least ``share`` of its frames (``peak`` / ``share`` <= 0: that
-    test is off)."""
-    outside = np.nan_to_num(np.asarray(zmp_outside, dtype=float), nan=0.0)
+def single_support_swings(schedule: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(foot, start, end)`` of each swing inside the clip (not touching its ends) on one
+    foot while the others stand throughout (``schedule`` (T, feet), 1: stance)."""
     feet = schedule.shape[1]
     found = []
     for foot in range(feet):
@@ -190,11 +184,25 @@ def infeasible_swings(
         edges = np.flatnonzero(np.diff(swing.astype(int)))
         for start, end in zip(edges[::2], edges[1::2], strict=True):
             inside_clip = start > 0 and end < len(schedule)
-            single_support = bool((schedule[start:end, others] >= 0.5).all())
-            far = peak > 0.0 and outside[start:end].max() > peak
-            often = share > 0.0 and (outside[start:end] > share_zmp).mean() >= share
-            if inside_clip and single_support and (far or often):
+            if inside_clip and bool((schedule[start:end, others] >= 0.5).all()):
                 found.append((foot, int(start), int(end)))
+    return found
+
+
+def infeasible_swings(
+    schedule: np.ndarray, zmp_outside: np.ndarray, peak: float, share: float = 0.0, share_zmp: float = 0.05
+) -> list[tuple[int, int, int]]:
+    """The ``single_support_swings`` whose ZMP distance outside the support
+    (``zmp_outside`` (T,), nan: none) exceeds ``peak`` [m] on some frame, or exceeds
+    ``share_zmp`` on at least ``share`` of its frames (``peak`` / ``share`` <= 0: that
+    test is off)."""
+    outside = np.nan_to_num(np.asarray(zmp_outside, dtype=float), nan=0.0)
+    found = []
+    for foot, start, end in single_support_swings(schedule):
+        far = peak > 0.0 and outside[start:end].max() > peak
+        often = share > 0.0 and (outside[start:end] > share_zmp).mean() >= share
+        if far or often:
+            found.append((foot, start, end))
     return found
 
 
@@ -577,6 +585,10 @@ class QPController:
         and ``rot`` (..., 3, 3) may carry a leading time axis."""
         return (pos + rot @ self._sole_centres[foot])[..., :2]
 
+    def _robot_sole(self, dyn: DynamicsState, foot: int) -> np.ndarray:
+        frame = self.feet[foot]
+        return self._sole_centre(foot, dyn.frame_position(frame), dyn.frame_rotation(frame))
+
     def _corner_heights(self, dyn: DynamicsState, foot: int) -> np.ndarray:
         return self._corner_terms(dyn, foot)[1]
 
@@ -586,17 +598,12 @@ class QPController:
         the reference's. Only feet that stand in both count: a foot held down through a
         skipped swing, or while its lift-off waits, stands where the reference's moves."""
         dyn = self._dyn_for_targets
-        standing = [i for i in range(len(self.feet)) if levels[i] > 0.0 and self._ref_stance[k, i]]
-        if self.config.anchor_time <= 0.0 or dyn is None or not standing:
+        if self.config.anchor_time <= 0.0 or dyn is None:
             return
-        offset = np.mean(
-            [
-                self._sole_centre(i, dyn.frame_position(self.feet[i]), dyn.frame_rotation(self.feet[i]))
-                - self._ref_soles[k, i]
-                for i in standing
-            ],
-            axis=0,
-        )
+        standing = [i for i in range(len(self.feet)) if levels[i] > 0.0 and self._ref_stance[k, i]]
+        if not standing:
+            return
+        offset = np.mean([self._robot_sole(dyn, i) - self._ref_soles[k, i] for i in standing], axis=0)
         self._anchor += min(self.dt / self.config.anchor_time, 1.0) * (offset - self._anchor)
 
     def _set_targets(self, k: int, levels: np.ndarray) -> None:
@@ -736,10 +743,7 @@ class QPController:
         """Blend the CoM target's horizontal part towards the middle of the robot's soles by
         how far they stand from the reference's (``com_centring``); returns the blend."""
         dyn, cfg = self._dyn_for_targets, self.config
-        robot_soles = [
-            self._sole_centre(i, dyn.frame_position(f), dyn.frame_rotation(f))
-            for i, f in enumerate(self.feet)
-        ]
+        robot_soles = [self._robot_sole(dyn, i) for i in range(len(self.feet))]
         error = max(
             float(np.hypot(*(ref_sole - robot_sole)))
             for ref_sole, robot_sole in zip(self._ref_soles[k] + self._anchor, robot_soles, strict=True)

@@ -16,6 +16,7 @@ import numpy as np
 INF = 1e20
 DAQP_INF = 1e30  # daqp's infinity
 DAQP_EQUALITY = 5  # daqp's sense flag of an equality row
+DAQP_SOFT = 8  # daqp's sense flag of a soft row
 
 
 @dataclass
