@@ -220,6 +220,76 @@ def measure_env(
     return out
 
 
+def measure_train(
+    num_envs: int = 8,
+    steps_per_env: int = 96,
+    iterations: int = 6,
+    warmup: int = 2,
+    motion_name: str = "slow_squat",
+    threads: int = 1,
+    teacher: bool = False,
+) -> dict:
+    """One ``kungfubot train`` iteration split into its parts, microseconds per sample:
+    physics (the worlds' ``mj_step``), env (the env's Python), inference (networks and
+    buffers while collecting), teacher (QP labels, with ``teacher``), update (PPO, or the
+    DAgger regression) and the rest (GAE, logging); and samples/s against raw physics on
+    the same thread (bare ``mj_step``s of the same worlds). PBHC mode at Table 8 network
+    sizes unless ``teacher``. The first ``warmup`` iterations are not counted."""
+    import tempfile
+
+    import torch
+
+    from rl import train as T
+
+    torch.set_num_threads(threads)
+    config = T.TrainConfig(
+        motion=motion_name, num_envs=num_envs, steps_per_env=steps_per_env, save_every=10**9,
+        teacher="qp" if teacher else "",
+        teacher_config=T.TeacherConfig(minutes=1e9),
+    )  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        runner = T.Runner(config, Path(tmp))
+        obs, critic = runner.env.reset()
+        parts = dict.fromkeys(T.TIMING_PARTS, 0.0)
+        wall = 0.0
+        for it in range(warmup + iterations):
+            runner.timing = dict.fromkeys(T.TIMING_PARTS, 0.0)
+            start = time.perf_counter()
+            if teacher:
+                obs, critic, *_ = runner.collect_dagger(obs, critic)
+                t1 = time.perf_counter()
+                T.clone_step(runner.model, runner.clone_optimizer, runner.dagger, runner.rng,
+                             config.teacher_config, runner.learner)  # fmt: skip
+            else:
+                obs, critic, batch, *_ = runner.collect(obs, critic)
+                t1 = time.perf_counter()
+                runner.ppo.update(batch)
+            runner.timing["update"] = time.perf_counter() - t1
+            if it >= warmup:
+                wall += time.perf_counter() - start
+                for key in parts:
+                    parts[key] += runner.timing[key]
+        env = runner.env
+        env.reset()
+        hold = Command.position(env.cfg.default_dof_pos, env.cfg.kp, env.cfg.kd)
+        for world in env.worlds:
+            world.apply(hold)
+        count = 200
+        start = time.perf_counter()
+        for _ in range(count):
+            for world in env.worlds:
+                mujoco.mj_step(world.model, world.data, world.substeps)
+        raw = num_envs * count / (time.perf_counter() - start)
+    samples = num_envs * steps_per_env * iterations
+    out = {f"{k}_us": 1e6 * v / samples for k, v in parts.items()}
+    out["other_us"] = 1e6 * (wall - sum(parts.values())) / samples
+    out["total_us"] = 1e6 * wall / samples
+    out["samples_per_s"] = samples / wall
+    out["raw_physics_steps_per_s"] = raw
+    out["ratio_to_raw_physics"] = out["samples_per_s"] / raw
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot perf", description=__doc__)
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing")
@@ -238,7 +308,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--retarget", action="store_true", help="also time the retargeting IK")
     parser.add_argument("--env", action="store_true", help="also time the RL env against raw physics")
     parser.add_argument("--envs", type=int, default=8, help="worlds in the RL env timing")
+    parser.add_argument(
+        "--train",
+        nargs="*",
+        metavar="ENVSxSTEPS",
+        help="also split training iterations into physics / env / inference / teacher / update "
+        "[us per sample] for each layout (default: 8x96 32x24)",
+    )
+    parser.add_argument("--teacher", action="store_true", help="with --train: the DAgger stage (QP labels)")
+    parser.add_argument("--threads", type=int, default=1, help="with --train: torch threads")
     args = parser.parse_args(argv)
+    if args.train is not None:
+        print(
+            f"training iterations on slow_squat ({'DAgger from the QP' if args.teacher else 'PBHC PPO'},"
+            f" {args.threads} torch thread(s)), us per sample; samples/s and ratio to raw physics"
+        )
+        keys = ("physics", "env", "inference", "teacher", "update", "other", "total")
+        print(f"{'layout':<8}" + "".join(f"{k:>10}" for k in keys) + f"{'samples/s':>11}{'raw phys':>10}{'ratio':>7}")
+        for layout in args.train or ["8x96", "32x24"]:
+            n, steps = (int(x) for x in layout.lower().split("x"))
+            t = measure_train(n, steps, threads=args.threads, teacher=args.teacher)
+            print(
+                f"{layout:<8}" + "".join(f"{t[k + '_us']:>10.0f}" for k in keys)
+                + f"{t['samples_per_s']:>11.0f}{t['raw_physics_steps_per_s']:>10.0f}{t['ratio_to_raw_physics']:>7.3f}"
+            )  # fmt: skip
+        if not (args.env or args.qp is not None or args.retarget):
+            return 0
     r = measure(args.steps, args.repeats)
     print(f"world: {r['physics_hz']} Hz physics, {r['control_hz']} Hz control, median of {args.repeats} runs")
     print(f"bare mj_step            {r['bare_mj_step_us']:8.2f} us")

@@ -10,8 +10,11 @@ reference (the termination curriculum).
 Actor observation (``actor_layout()``), per step, concatenated oldest history last:
 ``[dof_pos - default (23), dof_vel x 0.05 (23), root_ang_vel (pelvis frame) x 0.25 (3),
 projected_gravity (3), last_action (23)]`` for the current step and the ``history - 1``
-previous ones (newest first), then the phase ``t / T`` (1). Critic observation: the actor
-observation, then the 24 reference body positions relative to the robot's pelvis in its
+previous ones (newest first), then the phase ``t / T`` (1). With ``actor_obs="reference"``
+the reference of the frame the action is scored against follows (``reference_observation``,
+BeyondMimic's command: its joint positions (23) and velocities x 0.05 (23), and its pelvis
+pose in the robot's pelvis frame, position (3) and the rotation matrix's first two columns
+(6)). Critic observation: the actor observation, then the 24 reference body positions relative to the robot's pelvis in its
 heading frame (72), the root linear velocity in the pelvis frame (3) and the randomised
 physical parameters (8, ``WorldConfig.physical_parameters``; resampled at every episode
 start when domain randomisation is on).
@@ -23,7 +26,7 @@ gains; in residual mode ``q* = q*_QP + residual_scale * a`` on top of the QP com
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -41,6 +44,8 @@ from sim.world import World, WorldConfig
 PROPRIO = 23 + 23 + 3 + 3 + 23
 ACTION_SCALE, ACTION_CLIP, RESIDUAL_SCALE = 0.25, 100.0, 0.05
 CRITIC_EXTRA = 72 + 3 + 8
+REFERENCE_OBS = 23 + 23 + 3 + 6
+ACTOR_OBS = ("pbhc", "reference")
 UPPER_BODIES = ("waist_yaw_link", "waist_roll_link", "torso_link")
 
 
@@ -58,6 +63,30 @@ def actor_layout(history: int = 5) -> list[tuple[str, int]]:
     return out + [("phase", 1)]
 
 
+def actor_obs_layout(history: int = 5, actor_obs: str = "pbhc") -> list[tuple[str, int]]:
+    """Every named block of the actor observation, in order."""
+    if actor_obs not in ACTOR_OBS:
+        raise ValueError(f"actor_obs must be one of {ACTOR_OBS}, not {actor_obs!r}")
+    extra = [("ref_dof_pos", 23), ("ref_dof_vel", 23), ("ref_root_pos_local", 3), ("ref_root_rot6d", 6)]
+    return actor_layout(history) + (extra if actor_obs == "reference" else [])
+
+
+def reference_observation(
+    root_pos: np.ndarray,
+    root_quat: np.ndarray,
+    ref_root_pos: np.ndarray,
+    ref_root_quat: np.ndarray,
+    ref_dof_pos: np.ndarray,
+    ref_dof_vel: np.ndarray,
+) -> np.ndarray:
+    """(N, REFERENCE_OBS): the reference joints, and the reference pelvis pose seen from
+    the robot's pelvis (``R^T (p_ref - p)`` and the first two columns of ``R^T R_ref``)."""
+    pos = rotations.rotate_inverse(root_quat, ref_root_pos - root_pos)
+    rel = rotations.multiply(rotations.conjugate(root_quat), ref_root_quat)
+    rot6d = rotations.to_matrix(rel)[..., :, :2].reshape(*rel.shape[:-1], 6)
+    return np.concatenate([ref_dof_pos, 0.05 * ref_dof_vel, pos, rot6d], axis=-1)
+
+
 @dataclass
 class EnvConfig:
     num_envs: int = 8
@@ -71,8 +100,9 @@ class EnvConfig:
     resample_dr: bool = True  # draw new physical parameters at every episode start
     sigma_fixed: bool = False
     body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES: PBHC's world frame, or root-relative
+    actor_obs: str = "pbhc"  # ACTOR_OBS: PBHC's proprioception + phase, or with the reference
+    teacher: bool = False  # a QP per world labels every visited state (``teacher_actions``)
     seed: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 def proprioception(
@@ -122,10 +152,10 @@ class TrackingEnv:
         self.T = self.ref.num_frames
         self._precompute_reference()
         self.num_terms = len(R.TERM_NAMES)
-        self.obs_dim = PROPRIO * c.history + 1
+        self.obs_dim = sum(size for _, size in actor_obs_layout(c.history, c.actor_obs))
         self.critic_dim = self.obs_dim + CRITIC_EXTRA
         self.sigma = R.AdaptiveSigma(fixed=c.sigma_fixed)
-        self.curricula = R.Curricula()
+        self.curricula = R.Curricula.for_envs(c.num_envs)
         self.limits = {
             "dof_lower": self.cfg.dof_lower,
             "dof_upper": self.cfg.dof_upper,
@@ -142,7 +172,9 @@ class TrackingEnv:
         self.batch_state: BatchState = self.batch.state()
         self.physical = np.array([list(wc.physical_parameters().values()) for wc in self.world_configs])
         self.qp = None
-        if c.residual:
+        if c.residual and c.teacher:
+            raise ValueError("a residual env runs its QP as the base; it cannot also label with it")
+        if c.residual or c.teacher:
             from wbc.controller import QPConfig, QPController
 
             # daqp: the fastest backend here, and a failing solve returns at once (measured)
@@ -229,14 +261,44 @@ class TrackingEnv:
     def _observations(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.config.num_envs
         phase = (self.frame / max(self.T - 1, 1))[:, None]
-        obs = np.concatenate([self.history.reshape(n, -1), phase], axis=1)
+        blocks = [self.history.reshape(n, -1), phase]
+        if self.config.actor_obs == "reference":
+            k = np.minimum(self.frame + 1, self.T - 1)  # the frame this step's action is scored on
+            bs, ref = self.batch_state, self.ref
+            blocks.append(
+                reference_observation(
+                    bs.root_pos, bs.root_quat, ref.root_pos[k], ref.root_quat[k], ref.dof_pos[k],
+                    self.ref_dof_vel[k],
+                )  # fmt: skip
+            )
+        obs = np.concatenate(blocks, axis=1)
         critic = np.concatenate([obs, self._critic_extra()], axis=1)
         return obs.astype(np.float32), critic.astype(np.float32)
+
+    # ------------------------------------------------------------------ teacher
+    def teacher_actions(self) -> np.ndarray:
+        """(N, 23): the QP's command at every world's current state, written as the action
+        whose PD target gives the QP's joint torque there (``rl.teacher.action_for_command``).
+        Call it once before each ``step``: it advances the QPs' own state by one step."""
+        from rl.teacher import action_for_command
+
+        if not self.config.teacher:
+            raise RuntimeError("teacher_actions needs EnvConfig(teacher=True)")
+        bs, c = self.batch_state, self.config
+        labels = np.empty((c.num_envs, 23))
+        for i, qp in enumerate(self.qp):
+            state = bs.state(i)
+            command = qp.act(state, self.frame[i] * self.dt)
+            labels[i] = action_for_command(
+                command, state.dof_pos, state.dof_vel, self.cfg.default_dof_pos, self.cfg.kp, self.cfg.kd,
+                c.action_scale,
+            )  # fmt: skip
+        return labels
 
     # ------------------------------------------------------------------ step
     def _physics_step(self, actions: np.ndarray) -> BatchState:
         a = np.clip(actions, -self.config.action_clip, self.config.action_clip)
-        if self.qp is None:
+        if not self.config.residual:
             return self.batch.step_position(self.cfg.default_dof_pos + self.config.action_scale * a)
         commands = []
         bs = self.batch_state
@@ -299,6 +361,8 @@ class TrackingEnv:
         self.history = np.roll(self.history, 1, axis=1)
         self.history[:, 0] = self._proprio()
         dones = terminated | time_out
+        self.curricula.episodes_ended(self.episode_steps[dones])
+        self.curricula.step()
         terminal_critic = self._observations()[1][time_out] if time_out.any() else None
         infos = {
             "terminal_critic_obs": terminal_critic,

@@ -10,7 +10,15 @@ import torch
 
 from motion.config import load_robot_config
 from motion.format import RobotMotion
-from rl.env import ACTION_CLIP, ACTION_SCALE, PROPRIO, RESIDUAL_SCALE, proprioception
+from rl.env import (
+    ACTION_CLIP,
+    ACTION_SCALE,
+    PROPRIO,
+    REFERENCE_OBS,
+    RESIDUAL_SCALE,
+    proprioception,
+    reference_observation,
+)
 from rl.ppo import ActorCritic, PPOConfig
 from sim.command import Command, State
 
@@ -26,17 +34,31 @@ class PolicyController:
             raise FileNotFoundError(f"policy checkpoint not found: {path}")
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
         train_config = json.loads(ckpt["config"])
-        self.residual = bool(train_config["residual"]) if residual is None else residual
-        self.model = ActorCritic(
+        model = ActorCritic(
             int(ckpt["obs_dim"]), int(ckpt["critic_dim"]), 23, int(ckpt["num_terms"]), PPOConfig()
         )
-        self.model.load_state_dict(ckpt["model"])
+        model.load_state_dict(ckpt["model"])
+        self._setup(model, train_config, str(ckpt.get("base_qp", "")), residual)
+        self.name = ("residual:" if self.residual else "rl:") + str(path)
+
+    @classmethod
+    def from_model(cls, model: ActorCritic, train_config: dict, base_qp: str = "") -> PolicyController:
+        """A controller around a model in memory (a training's periodic evaluation)."""
+        controller = cls.__new__(cls)
+        controller._setup(model, train_config, base_qp, None)
+        controller.name = "rl:(in training)"
+        return controller
+
+    def _setup(self, model: ActorCritic, train_config: dict, base_qp: str, residual: bool | None) -> None:
+        self.model = model
         self.model.eval()
-        self.history = (int(ckpt["obs_dim"]) - 1) // PROPRIO
+        self.residual = bool(train_config["residual"]) if residual is None else residual
+        self.actor_obs = str(train_config.get("actor_obs", "pbhc"))
+        extra = REFERENCE_OBS if self.actor_obs == "reference" else 0
+        self.history = (int(model.obs_norm.mean.shape[0]) - 1 - extra) // PROPRIO
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
-        self.name = ("residual:" if self.residual else "rl:") + str(path)
-        self.base_qp = str(ckpt.get("base_qp", ""))
+        self.base_qp = base_qp
         self.qp = None
         if self.residual:
             from wbc.controller import QPController, qp_config_from_json
@@ -49,6 +71,7 @@ class PolicyController:
 
     def reset(self, motion: RobotMotion, state: State) -> None:
         self.length = max(motion.duration, 1e-6)
+        self.motion, self.ref_dof_vel = motion, motion.dof_vel
         self.last_action = np.zeros(23)
         self.buffer = np.tile(proprioception(state, self.last_action, self.default), (self.history, 1))
         if self.qp is not None:
@@ -61,7 +84,17 @@ class PolicyController:
             self.buffer = np.roll(self.buffer, 1, axis=0)
             self.buffer[0] = proprioception(state, self.last_action, self.default)
         self._fresh = False
-        obs = np.concatenate([self.buffer.ravel(), [min(t / self.length, 1.0)]]).astype(np.float32)
+        blocks = [self.buffer.ravel(), [min(t / self.length, 1.0)]]
+        if self.actor_obs == "reference":  # the frame the action is scored on, as in the env
+            m = self.motion
+            k = min(int(round(t * m.fps)) + 1, m.num_frames - 1)
+            blocks.append(
+                reference_observation(
+                    state.root_pos, state.root_quat, m.root_pos[k], m.root_quat[k], m.dof_pos[k],
+                    self.ref_dof_vel[k],
+                )  # fmt: skip
+            )
+        obs = np.concatenate(blocks).astype(np.float32)
         action = self._actor(obs)
         if self.qp is not None:
             command = self.qp.act(state, t)
@@ -117,6 +150,7 @@ class OnnxActorController(PolicyController):
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         self.residual = bool(layout["residual"])
         self.history = int(layout["history"])
+        self.actor_obs = str(layout.get("actor_obs", "pbhc"))
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
         self.name = f"onnx:{path}"
@@ -134,7 +168,7 @@ class OnnxActorController(PolicyController):
 def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
     """The deterministic actor (observation normalisation included) as ONNX, input
     ``actor_obs`` (1, obs_dim), output ``action`` (1, 23), and ``out.json`` with its layout."""
-    from rl.env import actor_layout
+    from rl.env import actor_obs_layout
 
     controller = PolicyController(checkpoint)
 
@@ -164,7 +198,10 @@ def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
         "action_scale": ACTION_SCALE,
         "residual_scale": RESIDUAL_SCALE,
         "action_clip": ACTION_CLIP,
-        "observation": [{"name": n, "size": k} for n, k in actor_layout(controller.history)],
+        "actor_obs": controller.actor_obs,
+        "observation": [
+            {"name": n, "size": k} for n, k in actor_obs_layout(controller.history, controller.actor_obs)
+        ],
     }
     if controller.base_qp:
         layout["base_qp"] = controller.base_qp

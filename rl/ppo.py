@@ -31,6 +31,8 @@ class PPOConfig:
     value_coef: float = 1.0
     max_grad_norm: float = 1.0
     lr: float = 1e-3
+    min_lr: float = 1e-5  # the KL-adaptive rate's range (rsl_rl's)
+    max_lr: float = 1e-2
     desired_kl: float = 0.01
     init_std: float = 0.8
     zero_action_init: bool = False  # last actor layer at zero: the first policy's mean is 0
@@ -128,7 +130,9 @@ class PPO:
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
         self.lr = config.lr
 
-    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    def update(self, batch: dict[str, torch.Tensor], actor: bool = True) -> dict[str, float]:
+        """One PPO update on a collected batch. ``actor=False`` moves only the critic (the
+        value loss alone, the learning rate held): a warm-up for a policy that was cloned."""
         c, model = self.config, self.model
         n = batch["obs"].shape[0]
         adv = batch["advantages"].sum(dim=-1)
@@ -150,6 +154,8 @@ class PPO:
                 value_loss = torch.max((values - ret) ** 2, (clipped - ret) ** 2).sum(-1).mean()
                 entropy = dist.entropy().sum(-1).mean()
                 loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                if not actor:
+                    loss = c.value_coef * value_loss
                 with torch.no_grad():  # KL of the new Gaussian from the old one, per sample
                     old_mu, old_sigma = batch["mu"][idx], batch["sigma"][idx]
                     mu, sigma = dist.mean, dist.stddev
@@ -162,10 +168,10 @@ class PPO:
                         .sum(-1)
                         .mean()
                     )
-                if kl > 2.0 * c.desired_kl:
-                    self.lr = max(1e-5, self.lr / 1.5)
-                elif 0.0 < kl < c.desired_kl / 2.0:
-                    self.lr = min(1e-2, self.lr * 1.5)
+                if actor and kl > 2.0 * c.desired_kl:
+                    self.lr = max(c.min_lr, self.lr / 1.5)
+                elif actor and 0.0 < kl < c.desired_kl / 2.0:
+                    self.lr = min(c.max_lr, self.lr * 1.5)
                 for group in self.optimizer.param_groups:
                     group["lr"] = self.lr
                 self.optimizer.zero_grad()

@@ -43,7 +43,11 @@ PENALTY_TERMS: dict[str, float] = {
     "termination": -200.0,  # 1 on a terminal step that is not the end of the clip
 }
 TERM_NAMES = tuple(TRACKING_TERMS) + tuple(PENALTY_TERMS)
-REWARD_TERMS = {"contact_mask", "feet_air_time"}  # penalty-table entries that are rewards (no curriculum)
+REWARD_TERMS = {"contact_mask", "feet_air_time"}  # penalty-table entries that are rewards
+# the terms the penalty curriculum scales (PBHC's reward_penalty_reward_names with a weight here)
+CURRICULUM_PENALTIES = {
+    "torques", "action_rate", "dof_pos_limits", "dof_vel_limits", "torque_limits", "slippage", "collision",
+}  # fmt: skip
 
 
 @dataclass
@@ -72,25 +76,78 @@ class AdaptiveSigma:
         self.fixed, self.ema = bool(state["fixed"]), float(state["ema"])
 
 
+PBHC_NUM_ENVS = 4096  # the batch PBHC's curricula constants were set for
+PBHC_EPISODE_WINDOW = 10_000.0  # PBHC's num_compute_average_epl
+
+
 @dataclass
 class Curricula:
-    """Penalty scale ``alpha <- clip(alpha (1 + 1e-4), 0, 1)`` from 0.1 and termination
-    threshold ``theta <- clip(theta (1 - 2.5e-5), 0.3, 2.0)`` from 1.5, once per update."""
+    """PBHC's penalty (alpha) and termination (theta) curricula, driven by episode length.
+
+    ``average_length`` is an EMA of the lengths of finished episodes (control steps),
+    ``L <- L (1 - n / window) + mean(lengths) n / window`` over the ``n`` episodes ending
+    in one control step (``episodes_ended``). Then, at every control step (``step``): below
+    ``level_down`` steps the task gets easier (``alpha *= 1 - alpha_degree``, ``theta *=
+    1 + theta_degree``), above ``level_up`` harder (``alpha *= 1 + alpha_degree``, ``theta
+    *= 1 - theta_degree``), in between nothing moves; alpha is clipped to [0, 1], theta to
+    [0.3, 2.0] m. Values from PBHC's released config (``rewards/motion_tracking/main.yaml``,
+    ``env/motion_tracking.yaml``): alpha from 0.1, theta from 1.5 m, thresholds 40 / 42
+    steps, degrees 1e-5 / 2.5e-5, window 10,000 episodes at 4096 envs.
+
+    PBHC moves the curricula in each control step in which an episode ended, which at
+    4096 envs is every step. With a few envs most steps end no episode, so we move them
+    every step once one has ended, and scale the window with the number of envs (``for_envs``):
+    the same time constants in control steps as PBHC's.
+    """
 
     alpha: float = 0.1
     theta: float = 1.5
-    alpha_rate: float = 1e-4
-    theta_rate: float = 2.5e-5
+    alpha_degree: float = 1e-5
+    theta_degree: float = 2.5e-5
+    level_down: float = 40.0
+    level_up: float = 42.0
+    window: float = PBHC_EPISODE_WINDOW
+    alpha_range: tuple[float, float] = (0.0, 1.0)
+    theta_range: tuple[float, float] = (0.3, 2.0)
+    average_length: float = 0.0
+    episodes: int = 0
+
+    @classmethod
+    def for_envs(cls, num_envs: int) -> Curricula:
+        return cls(window=max(PBHC_EPISODE_WINDOW * num_envs / PBHC_NUM_ENVS, 1.0))
+
+    def episodes_ended(self, lengths: np.ndarray) -> None:
+        """The lengths (control steps) of the episodes that ended in this control step."""
+        lengths = np.asarray(lengths, dtype=float)
+        if lengths.size == 0:
+            return
+        w = min(lengths.size / self.window, 1.0)
+        self.average_length = (1.0 - w) * self.average_length + w * float(lengths.mean())
+        self.episodes += lengths.size
 
     def step(self) -> None:
-        self.alpha = float(np.clip(self.alpha * (1.0 + self.alpha_rate), 0.0, 1.0))
-        self.theta = float(np.clip(self.theta * (1.0 - self.theta_rate), 0.3, 2.0))
+        """One control step's move (none before the first episode has ended)."""
+        if self.episodes == 0:
+            return
+        if self.average_length < self.level_down:
+            self.alpha *= 1.0 - self.alpha_degree
+            self.theta *= 1.0 + self.theta_degree
+        elif self.average_length > self.level_up:
+            self.alpha *= 1.0 + self.alpha_degree
+            self.theta *= 1.0 - self.theta_degree
+        self.alpha = float(np.clip(self.alpha, *self.alpha_range))
+        self.theta = float(np.clip(self.theta, *self.theta_range))
 
     def state_dict(self) -> dict:
-        return {"alpha": self.alpha, "theta": self.theta}
+        return {
+            "alpha": self.alpha, "theta": self.theta, "average_length": self.average_length,
+            "episodes": self.episodes,
+        }  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
         self.alpha, self.theta = float(state["alpha"]), float(state["theta"])
+        self.average_length = float(state.get("average_length", 0.0))
+        self.episodes = int(state.get("episodes", 0))
 
 
 BODY_POS_FRAMES = ("world", "root")
@@ -168,6 +225,6 @@ def reward_vector(
     for name, (weight, _) in TRACKING_TERMS.items():
         columns.append(weight * np.exp(-errors[name] / sigma.sigma[name]))
     for name, weight in PENALTY_TERMS.items():
-        scale = 1.0 if name in REWARD_TERMS or name == "termination" else alpha
+        scale = alpha if name in CURRICULUM_PENALTIES else 1.0
         columns.append(weight * scale * raw_penalties[name])
     return np.stack(columns, axis=1) * dt

@@ -1,7 +1,7 @@
 """``kungfubot train MOTION [--residual] [--envs N] [--minutes M | --steps S] [--out DIR] [--resume DIR]``.
 
 The runner owns the loop: collect ``steps_per_env`` transitions from every env, one PPO
-update (with the adaptive sigma and the curricula stepping once), a CSV row of the
+update (the adaptive sigma and the curricula move inside the env, see rl.rewards), a CSV row of the
 learning curve (``progress.csv``, and the same scalars as TensorBoard logs in
 ``tensorboard/``: rewards per term, sigma per term, alpha, theta, episode length, steps/s) and a checkpoint every ``save_every`` iterations (``model.pt`` with the
 networks, normalisers, optimiser, sigma, curricula and counters; loaded with
@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import copy
+import dataclasses
 import json
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -25,8 +28,9 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from rl import rewards as R
-from rl.env import EnvConfig, TrackingEnv
+from rl.env import ACTOR_OBS, EnvConfig, TrackingEnv
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
+from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
 
 @dataclass
@@ -41,8 +45,16 @@ class TrainConfig:
     dr: bool = False
     pushes: bool = False  # with dr: PBHC's random pushes (0.1 m/s every 5-10 s)
     body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES
+    actor_obs: str = "pbhc"  # rl.env.ACTOR_OBS
+    teacher: str = ""  # "qp": DAgger from the QP, then PPO (rl.teacher)
+    eval_every: int = 0  # iterations between evaluations (0: none); eval/* columns of progress.csv
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    teacher_config: TeacherConfig = field(default_factory=TeacherConfig)
+
+
+TIMING_PARTS = ("physics", "env", "inference", "teacher", "update")
+EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's seeds 0..N-1
 
 
 class Runner:
@@ -50,9 +62,11 @@ class Runner:
         from motion.io import load_motion
         from sim.randomization import DomainRandomization
 
+        if config.teacher not in ("", "qp"):
+            raise ValueError(f"teacher must be 'qp' or empty, not {config.teacher!r}")
         self.config, self.out = config, out
         torch.manual_seed(config.seed)
-        motion = load_motion(config.motion)
+        self.motion = motion = load_motion(config.motion)
         self.env = TrackingEnv(
             motion,
             EnvConfig(
@@ -60,6 +74,8 @@ class Runner:
                 residual=config.residual,
                 domain_randomization=DomainRandomization(pushes=config.pushes) if config.dr else None,
                 body_pos_frame=config.body_pos_frame,
+                actor_obs=config.actor_obs,
+                teacher=config.teacher == "qp",
                 seed=config.seed,
             ),
         )
@@ -67,11 +83,37 @@ class Runner:
         self.model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, config.ppo)
         self.ppo = PPO(self.model, config.ppo)
         self.iteration, self.total_steps = 0, 0
+        # "dagger" (cloning the teacher), "warmup" (PPO moving only the critic), "ppo"
+        self.phase = "dagger" if config.teacher else "ppo"
+        self.phase_iterations = 0
+        self.rng = np.random.default_rng(config.seed + 1)
+        self.dagger = None
+        if config.teacher:
+            tc = config.teacher_config
+            self.dagger = DaggerDataset(env.obs_dim, 23, tc.capacity)
+            # the regression moves a learner copy; the model's actor is its Polyak average
+            self.learner = copy.deepcopy(self.model.actor) if tc.average > 0 else None
+            learner = self.learner if self.learner is not None else self.model.actor
+            self.clone_optimizer = torch.optim.Adam(learner.parameters(), lr=tc.lr)
+        self._eval_world = None
+        # wall time of the current iteration by part: physics (mj_step), env (its Python),
+        # inference (networks and storage while collecting), teacher (QP labels), update
+        # (PPO or the regression); benchmarks.perf --train prints it per sample
+        self.timing = dict.fromkeys(TIMING_PARTS, 0.0)
+        self.best: tuple | None = None  # (ELR, -E_mpbpe) of the best evaluation so far
         out.mkdir(parents=True, exist_ok=True)
+
+    @property
+    def frozen_obs_norm(self) -> bool:
+        """A cloned actor's input statistics stay as it learned them: PPO's noisier rollouts
+        would otherwise move them and with them the cloned policy (ELR 1.0 -> 0.5 within
+        ten critic-only iterations on Horse-stance_pose, docs/teacher.md)."""
+        return bool(self.config.teacher) and self.phase != "dagger"
 
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
         path = self.out / "model.pt"
+        partial = path.with_suffix(".pt.partial")  # written whole, then renamed: never half a checkpoint
         torch.save(
             {
                 "model": self.model.state_dict(),
@@ -84,11 +126,15 @@ class Runner:
                 "obs_dim": self.env.obs_dim,
                 "critic_dim": self.env.critic_dim,
                 "num_terms": self.env.num_terms,
+                "phase": self.phase,
+                "phase_iterations": self.phase_iterations,
+                "labels": self.dagger.total if self.dagger is not None else 0,
                 "config": json.dumps(asdict(self.config), default=str),
                 "base_qp": self._base_qp_record(),
             },
-            path,
+            partial,
         )
+        partial.replace(path)
         return path
 
     def _base_qp_record(self) -> str:
@@ -107,6 +153,12 @@ class Runner:
         self.iteration, self.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
         self.env.sigma.load_state_dict(ckpt["sigma"])
         self.env.curricula.load_state_dict(ckpt["curricula"])
+        self.phase = str(ckpt.get("phase", "ppo"))
+        self.phase_iterations = int(ckpt.get("phase_iterations", 0))
+        if self.config.teacher and self.phase != "dagger":
+            self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=self.config.teacher_config.ppo_min_lr)
+        if self.dagger is not None:  # the aggregate itself is not saved: a resumed DAgger starts it anew
+            self.dagger.total = int(ckpt.get("labels", 0))
         log = self.out / "progress.csv"
         if log.exists():  # iterations after the checkpoint were lost with the kill: drop their rows
             lines = log.read_text().splitlines(keepends=True)
@@ -121,22 +173,31 @@ class Runner:
             for k in ("obs", "critic_obs", "actions", "logp", "values", "rewards", "dones", "mu", "sigma")
         }
         episode_lengths, errors = [], []
+        timing, clock = self.timing, time.perf_counter
         for _ in range(steps):
+            t0 = clock()
             o, co = torch.from_numpy(obs), torch.from_numpy(critic)
             with torch.no_grad():
-                model.obs_norm.update(o)
+                if not self.frozen_obs_norm:
+                    model.obs_norm.update(o)
                 model.critic_norm.update(co)
                 o, co = model.obs_norm(o), model.critic_norm(co)  # stored normalised (see ppo.py)
                 dist = model.distribution_normalized(o)
                 action = dist.sample()
                 values = model.value_normalized(co)
+            t1, physics = clock(), self.env.batch.physics_seconds
             next_obs, next_critic, rewards, dones, info = self.env.step(action.numpy().astype(float))
+            t2 = clock()
             rewards = rewards.copy()
             time_outs = info["time_outs"]
             if time_outs.any():  # a time-out is not a failure: bootstrap from the state it reached
                 with torch.no_grad():
                     boot = model.value(torch.from_numpy(info["terminal_critic_obs"])).numpy()
                 rewards[time_outs] += self.config.ppo.gamma * boot
+            physics = self.env.batch.physics_seconds - physics
+            timing["physics"] += physics
+            timing["env"] += t2 - t1 - physics
+            timing["inference"] += (t1 - t0) + (clock() - t2)
             for key, value in (
                 ("obs", o),
                 ("critic_obs", co),
@@ -165,6 +226,71 @@ class Runner:
         mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
         return obs, critic, flat, episode_lengths, mean_errors
 
+    def collect_dagger(self, obs: np.ndarray, critic: np.ndarray):
+        """One DAgger iteration's rollouts: the teacher's action is executed with probability
+        ``teacher_share`` per world and step, the student's deterministic one otherwise;
+        every visited state goes into the aggregate with the teacher's label."""
+        n, model, env = self.config.num_envs, self.model, self.env
+        episode_lengths, errors, executed = [], [], 0
+        timing, clock = self.timing, time.perf_counter
+        for _ in range(self.config.steps_per_env):
+            t0 = clock()
+            labels = env.teacher_actions()
+            t1 = clock()
+            timing["teacher"] += t1 - t0
+            o = torch.from_numpy(obs)
+            with torch.no_grad():
+                model.obs_norm.update(o)
+                model.critic_norm.update(torch.from_numpy(critic))
+                student = model.act_deterministic(o).numpy().astype(float)
+            beta = teacher_share(self.dagger.total, self.config.teacher_config.mix_samples)
+            use_teacher = self.rng.random(n) < beta
+            executed += int(use_teacher.sum())
+            self.dagger.add(obs, labels.astype(np.float32))
+            actions = np.where(use_teacher[:, None], labels, student)
+            if self.config.teacher_config.explore_std > 0:
+                actions = actions + self.rng.normal(0.0, self.config.teacher_config.explore_std, actions.shape)
+            t2, physics = clock(), env.batch.physics_seconds
+            obs, critic, _, dones, info = env.step(actions)
+            physics = env.batch.physics_seconds - physics
+            timing["physics"] += physics
+            timing["env"] += clock() - t2 - physics
+            timing["inference"] += t2 - t1
+            episode_lengths += list(info["episode_steps"][dones])
+            errors.append(info["errors"])
+        mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
+        return obs, critic, episode_lengths, mean_errors, executed / (n * self.config.steps_per_env)
+
+    def evaluate(self) -> dict[str, float]:
+        """The deterministic actor on the whole clip from its first frame (the bench's 0.02 rad
+        joint noise drawn by ``EVAL_SEED``, not a bench seed; nominal world): ELR and the
+        bench's position errors."""
+        from motion.metrics import tracking_metrics
+        from rl.policy import PolicyController
+        from sim.rollout import rollout
+        from sim.world import World
+
+        if self._eval_world is None:
+            self._eval_world = World()
+        controller = PolicyController.from_model(
+            self.model, asdict(self.config), self._base_qp_record()
+        )
+        traj = rollout(
+            controller, self.motion, seed=EVAL_SEED, world=self._eval_world, init_dof_noise=0.02
+        )
+        self.model.train()
+        metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()
+        return {"eval/elr": traj.elr, **{f"eval/{k}": metrics[k] for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")}}
+
+    def _handover(self) -> None:
+        """DAgger -> PPO: the exploration std set, the critic warmed up before the actor moves."""
+        tc = self.config.teacher_config
+        with torch.no_grad():
+            self.model.log_std.fill_(float(np.log(tc.ppo_std)))
+        self.ppo.lr = tc.ppo_lr
+        self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=tc.ppo_min_lr)
+        self.phase, self.phase_iterations = ("warmup" if tc.critic_warmup > 0 else "ppo"), 0
+
     def train(self, progress: bool = True) -> Path:
         c = self.config
         log_path = self.out / "progress.csv"
@@ -182,6 +308,8 @@ class Runner:
         ]
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
         columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean"]
+        columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
+        columns += ["eval/elr", "eval/E_mpbpe_mm", "eval/E_g_mpbpe_mm"]
         writer = csv.DictWriter(log, fieldnames=columns)
         board = SummaryWriter(str(self.out / "tensorboard"))  # same scalars as the CSV, by step
         if new_log:
@@ -189,6 +317,8 @@ class Runner:
         obs, critic = self.env.reset()
         start = time.perf_counter()
         deadline = start + 60.0 * c.minutes if c.minutes else None
+        tc = c.teacher_config
+        dagger_deadline = start + 60.0 * tc.minutes
         bar = tqdm(
             total=c.max_steps, initial=self.total_steps, disable=not progress, unit="step", desc="train"
         )
@@ -198,34 +328,65 @@ class Runner:
             if deadline is not None and time.perf_counter() >= deadline:
                 break
             t0 = time.perf_counter()
-            obs, critic, batch, lengths, errors = self.collect(obs, critic)
-            stats = self.ppo.update(batch)
-            self.env.curricula.step()
+            self.timing = dict.fromkeys(TIMING_PARTS, 0.0)
+            row: dict = {"phase": self.phase}
+            if self.phase == "dagger":
+                obs, critic, lengths, errors, share = self.collect_dagger(obs, critic)
+                t1 = time.perf_counter()
+                clone_loss = clone_step(
+                    self.model, self.clone_optimizer, self.dagger, self.rng, tc, self.learner
+                )
+                row.update(labels=self.dagger.total, teacher_share=round(share, 4), clone_loss=clone_loss)
+                stats = None
+            else:
+                obs, critic, batch, lengths, errors = self.collect(obs, critic)
+                t1 = time.perf_counter()
+                stats = self.ppo.update(batch, actor=self.phase == "ppo")
+            self.timing["update"] = time.perf_counter() - t1
             steps = c.num_envs * c.steps_per_env
             self.iteration += 1
+            self.phase_iterations += 1
             self.total_steps += steps
             bar.update(steps)
-            row = {
-                "iteration": self.iteration,
-                "total_steps": self.total_steps,
-                "wall_s": round(time.perf_counter() - start, 2),
-                "steps_per_s": round(steps / (time.perf_counter() - t0), 1),
-                "episode_length": float(np.mean(lengths)) if lengths else "",
-                "lr": stats["lr"],
-                "alpha": self.env.curricula.alpha,
-                "theta": self.env.curricula.theta,
-                **{k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean")},
-            }
-            mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
-            row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
+            bar.set_postfix(phase=self.phase, refresh=False)
+            row.update(
+                {
+                    "iteration": self.iteration,
+                    "total_steps": self.total_steps,
+                    "wall_s": round(time.perf_counter() - start, 2),
+                    "steps_per_s": round(steps / (time.perf_counter() - t0), 1),
+                    "episode_length": float(np.mean(lengths)) if lengths else "",
+                    "alpha": self.env.curricula.alpha,
+                    "theta": self.env.curricula.theta,
+                    "average_episode_length": round(self.env.curricula.average_length, 2),
+                }
+            )
+            if stats is not None:
+                row["lr"] = stats["lr"]
+                row.update({k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean")})
+                mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
+                row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
+            if c.eval_every and self.iteration % c.eval_every == 0:
+                row.update(self.evaluate())
+                score = (row["eval/elr"], -row["eval/E_mpbpe_mm"])
+                if self.best is None or score > self.best:
+                    self.best = score  # best.pt: the best evaluation so far (checkpoint selection)
+                    shutil.copyfile(self.save(), self.out / "best.pt")
             writer.writerow(row)
             log.flush()
             for key, value in row.items():
-                if key not in ("iteration", "total_steps") and value != "":
+                if key not in ("iteration", "total_steps", "phase") and value != "":
                     board.add_scalar(key, float(value), self.total_steps)
             if self.iteration % c.save_every == 0:
                 self.save()
+            if self.phase == "dagger":
+                budget = tc.max_samples is not None and self.dagger.total >= tc.max_samples
+                if budget or time.perf_counter() >= dagger_deadline:
+                    self._handover()
+                    obs, critic = self.env.reset()  # PPO's rollouts start from fresh episodes
+            elif self.phase == "warmup" and self.phase_iterations >= tc.critic_warmup:
+                self.phase, self.phase_iterations = "ppo", 0
         bar.close()
         log.close()
         board.close()
@@ -256,6 +417,29 @@ def main(argv: list[str] | None = None) -> int:
         default="world",
         help="frame of the body-position rewards: PBHC's world frame, or relative to the root (as E_mpbpe)",
     )
+    parser.add_argument(
+        "--teacher",
+        choices=["qp"],
+        help="DAgger from the QP controller first (--teacher-minutes), then PBHC's PPO from the clone",
+    )
+    parser.add_argument(
+        "--actor-obs",
+        choices=ACTOR_OBS,
+        help="actor observation: PBHC's proprioception + phase, or with the reference added "
+        "(default: reference with --teacher, pbhc otherwise)",
+    )
+    tc = TeacherConfig()
+    parser.add_argument("--teacher-minutes", type=float, default=tc.minutes, help="wall time of DAgger")
+    parser.add_argument("--teacher-samples", type=int, help="or a label budget for DAgger")
+    parser.add_argument(
+        "--mix-samples", type=int, default=tc.mix_samples, help="labels over which the teacher's share falls 1 -> 0"
+    )
+    parser.add_argument("--critic-warmup", type=int, default=tc.critic_warmup, help="critic-only PPO iterations")
+    parser.add_argument("--ppo-std", type=float, default=tc.ppo_std, help="action std when PPO takes over")
+    parser.add_argument(
+        "--explore-std", type=float, default=tc.explore_std, help="noise on DAgger's executed actions (DART)"
+    )
+    parser.add_argument("--eval-every", type=int, default=0, help="iterations between evaluations (0: none)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)
@@ -267,8 +451,16 @@ def main(argv: list[str] | None = None) -> int:
         steps_per_env=args.steps_per_env,
         residual=args.residual, dr=args.dr, pushes=args.pushes, seed=args.seed,
         body_pos_frame=args.body_frame,
+        actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
+        teacher=args.teacher or "", eval_every=args.eval_every,
         ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
+        teacher_config=TeacherConfig(
+            minutes=args.teacher_minutes, max_samples=args.teacher_samples, mix_samples=args.mix_samples,
+            critic_warmup=args.critic_warmup, ppo_std=args.ppo_std, explore_std=args.explore_std,
+        ),
     )  # fmt: skip
+    if args.teacher and args.residual:
+        parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
     out = args.resume or args.out
     runner = Runner(config, out)
     if args.resume:

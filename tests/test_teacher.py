@@ -1,0 +1,164 @@
+"""The QP teacher: labels in the policy's action space, PBHC's curricula, DAgger -> PPO."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+from rl import rewards as R
+from rl.env import ACTION_SCALE, REFERENCE_OBS, EnvConfig, TrackingEnv, actor_obs_layout, reference_observation
+from rl.teacher import DaggerDataset, action_for_command, command_torque, teacher_share
+from sim.command import Command
+
+
+def test_label_pd_target_reproduces_the_qp_torque_at_the_labelled_state():
+    from motion.config import load_robot_config
+    from motion.io import load_motion
+    from sim.world import World
+    from wbc.controller import QPConfig, QPController
+
+    cfg = load_robot_config()
+    motion = load_motion("front_kick").resample(50)
+    world = World()
+    state = world.reset(
+        motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0] + 0.03, motion.root_lin_vel[0],
+        motion.root_ang_vel[0], motion.dof_vel[0],
+    )  # fmt: skip
+    qp = QPController(QPConfig(backend="daqp"))
+    qp.reset(motion, state)
+    checked = 0
+    for k in range(40):
+        command = qp.act(state, k * motion.dt)
+        label = action_for_command(
+            command, state.dof_pos, state.dof_vel, cfg.default_dof_pos, cfg.kp, cfg.kd, ACTION_SCALE
+        )
+        as_policy = Command.position(cfg.default_dof_pos + ACTION_SCALE * label, cfg.kp, cfg.kd)
+        tau_qp = command_torque(command, state.dof_pos, state.dof_vel)
+        tau_policy = command_torque(as_policy, state.dof_pos, state.dof_vel)
+        np.testing.assert_allclose(tau_policy, tau_qp, rtol=0, atol=1e-6)
+        # the QP's own impedance adds to its feed-forward: the label is not the feed-forward alone
+        checked += np.abs(tau_qp - command.tau).max() > 1e-3
+        state = world.step(command)
+    assert checked > 0
+
+
+def test_penalty_and_termination_curricula_level_up_and_down_on_episode_lengths():
+    c = R.Curricula(window=10.0)
+    c.step()  # nothing has ended yet: nothing moves
+    assert (c.alpha, c.theta) == (0.1, 1.5)
+    for _ in range(200):  # short episodes: the average settles below 40 steps, the task eases
+        c.episodes_ended(np.array([20, 30]))
+        c.step()
+    assert c.average_length == pytest.approx(25.0, abs=0.1)
+    assert c.alpha == pytest.approx(0.1 * (1 - 1e-5) ** 200, rel=1e-9)
+    assert c.theta == pytest.approx(1.5 * (1 + 2.5e-5) ** 200, rel=1e-9)
+    alpha, theta = c.alpha, c.theta
+    c.episodes_ended(np.array([], dtype=int))  # a step without resets moves the average not at all
+    assert c.average_length == pytest.approx(25.0, abs=0.1)
+    below = band = above = 0
+    while above < 50:  # long episodes: the average rises through the band and above it
+        c.episodes_ended(np.array([60]))
+        below += c.average_length < 40.0
+        band += 40.0 <= c.average_length <= 42.0
+        above += c.average_length > 42.0
+        c.step()
+    assert band >= 1  # the EMA's steps are small enough to land in the band
+    assert c.alpha == pytest.approx(alpha * (1 - 1e-5) ** below * (1 + 1e-5) ** above, rel=1e-9)
+    assert c.theta == pytest.approx(theta * (1 + 2.5e-5) ** below * (1 - 2.5e-5) ** above, rel=1e-9)
+    fast = R.Curricula(alpha_degree=0.01, theta_degree=0.01, window=1.0)
+    for _ in range(1000):  # alpha saturates at 1 and theta at its floor of 0.3 m
+        fast.episodes_ended(np.array([300]))
+        fast.step()
+    assert fast.alpha == 1.0 and fast.theta == pytest.approx(0.3)
+    restored = R.Curricula()
+    restored.load_state_dict(c.state_dict())
+    assert restored.state_dict() == c.state_dict()
+    assert R.Curricula.for_envs(4096).window == 10_000.0 and R.Curricula.for_envs(8).window < 20.0
+
+
+def test_curriculum_scales_only_pbhc_penalty_terms():
+    sigma = R.AdaptiveSigma()
+    errors = {k: np.zeros(1) for k in R.TRACKING_TERMS}
+    raw = {k: np.ones(1) for k in R.PENALTY_TERMS}
+    full = R.reward_vector(errors, raw, sigma, 1.0, 1.0)[0]
+    half = R.reward_vector(errors, raw, sigma, 0.5, 1.0)[0]
+    scaled = {name for name, a, b in zip(R.TERM_NAMES, full, half, strict=True) if a != b}
+    assert scaled == R.CURRICULUM_PENALTIES
+
+
+def test_reference_observation_is_zero_error_at_the_reference_and_rotates_with_the_robot():
+    from motion import rotations
+
+    yaw = rotations.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.array(np.pi / 2))
+    ident = np.array([1.0, 0.0, 0.0, 0.0])
+    dof = np.linspace(-0.5, 0.5, 23)
+    at_ref = reference_observation(
+        np.array([1.0, 2.0, 0.8]), yaw, np.array([1.0, 2.0, 0.8]), yaw, dof, 2 * dof
+    )
+    assert at_ref.shape == (REFERENCE_OBS,)
+    np.testing.assert_allclose(at_ref[:23], dof)
+    np.testing.assert_allclose(at_ref[23:46], 0.1 * dof)
+    np.testing.assert_allclose(at_ref[46:49], 0.0, atol=1e-12)
+    np.testing.assert_allclose(at_ref[49:], [1, 0, 0, 1, 0, 0], atol=1e-12)  # identity's two columns
+    # the reference 1 m ahead in the world's x, the robot facing +y: it is on the robot's right
+    ahead = reference_observation(np.zeros(3), yaw, np.array([1.0, 0, 0]), ident, dof, dof)
+    np.testing.assert_allclose(ahead[46:49], [0.0, -1.0, 0.0], atol=1e-12)
+
+
+def test_reference_actor_observation_is_the_same_in_the_env_and_the_controller():
+    from motion.io import load_motion
+    from rl.policy import PolicyController
+    from rl.ppo import ActorCritic, PPOConfig
+
+    motion = load_motion("slow_squat")
+    env = TrackingEnv(motion, EnvConfig(num_envs=1, rsi=False, actor_obs="reference"))
+    assert env.obs_dim == sum(size for _, size in actor_obs_layout(5, "reference"))
+    obs, _ = env.reset()
+    model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
+    seen = []
+    model.act_deterministic = lambda o: (seen.append(o.numpy()[0].copy()), torch.zeros(1, 23))[1]
+    controller = PolicyController.from_model(model, {"residual": False, "actor_obs": "reference"})
+    controller.reset(env.ref, env.states[0])
+    for k in range(3):
+        controller.act(env.states[0], k * env.dt)
+        np.testing.assert_allclose(seen[-1], obs[0], atol=1e-5)
+        obs, *_ = env.step(np.zeros((1, 23)))
+
+
+def test_dagger_aggregate_keeps_the_newest_labels_and_the_share_falls_to_zero():
+    data = DaggerDataset(obs_dim=2, action_dim=1, capacity=5)
+    for i in range(3):
+        data.add(np.full((2, 2), i, dtype=np.float32), np.full((2, 1), i, dtype=np.float32))
+    assert data.size == 5 and data.total == 6
+    assert sorted(data.actions[:, 0].tolist()) == [0, 1, 1, 2, 2]  # the first label was dropped
+    assert teacher_share(0, 100) == 1.0 and teacher_share(50, 100) == 0.5 and teacher_share(200, 100) == 0.0
+
+
+def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
+    from benchmarks.track import track
+    from motion.io import load_motion
+    from rl.teacher import TeacherConfig
+    from rl.train import Runner, TrainConfig
+
+    out = tmp_path / "teacher"
+    config = TrainConfig(
+        motion="slow_squat", num_envs=4, steps_per_env=24, max_steps=96 * 12, save_every=100,
+        teacher="qp", actor_obs="reference", eval_every=10,
+        teacher_config=TeacherConfig(max_samples=96 * 9, mix_samples=96 * 6, critic_warmup=1, grad_steps=60),
+    )  # fmt: skip
+    runner = Runner(config, out)
+    runner.train(progress=False)
+    rows = list(csv.DictReader((out / "progress.csv").open()))
+    phases = [r["phase"] for r in rows]
+    assert phases == ["dagger"] * 9 + ["warmup"] + ["ppo"] * 2
+    losses = [float(r["clone_loss"]) for r in rows[:9]]
+    assert losses[-1] < 0.5 * losses[0]  # the regression learns the QP's labels
+    shares = [float(r["teacher_share"]) for r in rows[:9]]
+    assert shares[0] > 0.8 and shares[-1] == 0.0
+    assert rows[9]["eval/elr"] != ""  # the periodic evaluation ran
+    assert float(runner.model.log_std.exp()[0]) == pytest.approx(config.teacher_config.ppo_std, rel=0.2)
+    result = track(load_motion("slow_squat"), f"rl:{out}", seeds=1)  # an ordinary rl: policy
+    assert result["rollouts"][0]["frames"] > 10
