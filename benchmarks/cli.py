@@ -14,8 +14,10 @@ commands:
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
   track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND][,KEY=VALUE...]), print metrics
-  train MOTION [--residual] [--envs N] (--minutes M | --steps S) [--out DIR] [--resume DIR]
-                                    PBHC PPO (or a residual over the QP); checkpoints + progress.csv
+  train MOTION [--residual | --teacher qp] [--envs N] (--minutes M | --steps S) [--out DIR] [--resume DIR]
+                                    PBHC PPO (a residual over the QP, or DAgger from the QP first);
+                                    checkpoints + progress.csv (--eval-every N: ELR and errors on the way)
+  curves RUN... --out FIG.png       the periodic evaluations of several runs against samples
   bench [--quick] [--motions ...] [--controllers ...] [--workers N]
                                     controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
   render MOTION --controller SPEC --out FILE.mp4 [--gif]
@@ -47,6 +49,10 @@ def main(argv: list[str] | None = None) -> int:
         from rl.train import main as train_main
 
         return train_main(rest)
+    if command == "curves":
+        from rl.curves import main as curves_main
+
+        return curves_main(rest)
     if command == "bench":
         from benchmarks.bench import main as bench_main
 

@@ -1,5 +1,6 @@
 """Controller specs on the command line: ``pd``, ``onnx:PATH``, ``qp[:BACKEND][,KEY=VALUE...]``
-(QPConfig overrides), ``rl:CKPT``, ``residual:CKPT``."""
+(QPConfig overrides), ``teacher[:BACKEND][,KEY=VALUE...]`` (the QP's commands applied as a
+policy's PD targets: what ``train --teacher qp`` regresses on), ``rl:CKPT``, ``residual:CKPT``."""
 
 from __future__ import annotations
 
@@ -51,6 +52,12 @@ def _qp(arg: str) -> Controller:
     return QPController(QPConfig(**{"backend": backends[0] if backends else "proxqp", **overrides}))
 
 
+def _teacher(arg: str) -> Controller:
+    from rl.teacher import LabelledQP
+
+    return LabelledQP(_qp(arg or "daqp"))
+
+
 def _rl(arg: str) -> Controller:
     from rl.policy import PolicyController
 
@@ -71,6 +78,7 @@ REGISTRY: dict[str, Callable[[str], Controller]] = {
     "pd": _pd,
     "onnx": _onnx,
     "qp": _qp,
+    "teacher": _teacher,
     "rl": _rl,
     "residual": _residual,
 }

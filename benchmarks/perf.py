@@ -228,6 +228,7 @@ def measure_train(
     motion_name: str = "slow_squat",
     threads: int = 1,
     teacher: bool = False,
+    workers: int = 1,
 ) -> dict:
     """One ``kungfubot train`` iteration split into its parts, microseconds per sample:
     physics (the worlds' ``mj_step``), env (the env's Python), inference (networks and
@@ -244,42 +245,58 @@ def measure_train(
     torch.set_num_threads(threads)
     config = T.TrainConfig(
         motion=motion_name, num_envs=num_envs, steps_per_env=steps_per_env, save_every=10**9,
-        teacher="qp" if teacher else "",
+        teacher="qp" if teacher else "", workers=workers,
         teacher_config=T.TeacherConfig(minutes=1e9),
     )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         runner = T.Runner(config, Path(tmp))
-        obs, critic = runner.env.reset()
-        parts = dict.fromkeys(T.TIMING_PARTS, 0.0)
-        wall = 0.0
-        for it in range(warmup + iterations):
-            runner.timing = dict.fromkeys(T.TIMING_PARTS, 0.0)
-            start = time.perf_counter()
-            if teacher:
-                obs, critic, *_ = runner.collect_dagger(obs, critic)
-                t1 = time.perf_counter()
-                T.clone_step(runner.model, runner.clone_optimizer, runner.dagger, runner.rng,
-                             config.teacher_config, runner.learner)  # fmt: skip
-            else:
-                obs, critic, batch, *_ = runner.collect(obs, critic)
-                t1 = time.perf_counter()
-                runner.ppo.update(batch)
-            runner.timing["update"] = time.perf_counter() - t1
-            if it >= warmup:
-                wall += time.perf_counter() - start
-                for key in parts:
-                    parts[key] += runner.timing[key]
-        env = runner.env
-        env.reset()
-        hold = Command.position(env.cfg.default_dof_pos, env.cfg.kp, env.cfg.kd)
-        for world in env.worlds:
-            world.apply(hold)
-        count = 200
+        try:
+            return _time_runner(runner, config, iterations, warmup, teacher, num_envs, steps_per_env)
+        finally:
+            runner.close()
+
+
+def _raw_physics(num_envs: int, count: int = 200) -> float:
+    """Bare ``mj_step``s of ``num_envs`` fresh worlds under a PD hold [control steps/s]."""
+    from motion.config import load_robot_config
+
+    cfg = load_robot_config()
+    worlds = [World() for _ in range(num_envs)]
+    hold = Command.position(cfg.default_dof_pos, cfg.kp, cfg.kd)
+    for world in worlds:
+        _standing(world)
+        world.apply(hold)
+    start = time.perf_counter()
+    for _ in range(count):
+        for world in worlds:
+            mujoco.mj_step(world.model, world.data, world.substeps)
+    return num_envs * count / (time.perf_counter() - start)
+
+
+def _time_runner(runner, config, iterations, warmup, teacher, num_envs, steps_per_env) -> dict:
+    from rl import train as T
+
+    obs, critic = runner.env.reset()
+    parts = dict.fromkeys(T.TIMING_PARTS, 0.0)
+    wall = 0.0
+    for it in range(warmup + iterations):
+        runner.timing = dict.fromkeys(T.TIMING_PARTS, 0.0)
         start = time.perf_counter()
-        for _ in range(count):
-            for world in env.worlds:
-                mujoco.mj_step(world.model, world.data, world.substeps)
-        raw = num_envs * count / (time.perf_counter() - start)
+        if teacher:
+            obs, critic, *_ = runner.collect_dagger(obs, critic)
+            t1 = time.perf_counter()
+            T.clone_step(runner.model, runner.clone_optimizer, runner.dagger, runner.rng,
+                         config.teacher_config, runner.learner)  # fmt: skip
+        else:
+            obs, critic, batch, *_ = runner.collect(obs, critic)
+            t1 = time.perf_counter()
+            runner.ppo.update(batch)
+        runner.timing["update"] = time.perf_counter() - t1
+        if it >= warmup:
+            wall += time.perf_counter() - start
+            for key in parts:
+                parts[key] += runner.timing[key]
+    raw = _raw_physics(num_envs)
     samples = num_envs * steps_per_env * iterations
     out = {f"{k}_us": 1e6 * v / samples for k, v in parts.items()}
     out["other_us"] = 1e6 * (wall - sum(parts.values())) / samples
@@ -288,6 +305,45 @@ def measure_train(
     out["raw_physics_steps_per_s"] = raw
     out["ratio_to_raw_physics"] = out["samples_per_s"] / raw
     return out
+
+
+# Runs in a subprocess on another source tree (an old commit's worktree): only what every
+# version of the runner had (Runner, env.reset, collect, ppo.update).
+_BASELINE_SCRIPT = """
+import sys, tempfile, time
+from pathlib import Path
+import torch
+from rl.train import Runner, TrainConfig
+torch.set_num_threads(int(sys.argv[3]))
+n, steps = int(sys.argv[1]), int(sys.argv[2])
+with tempfile.TemporaryDirectory() as tmp:
+    runner = Runner(TrainConfig(motion="slow_squat", num_envs=n, steps_per_env=steps, save_every=10**9), Path(tmp))
+    obs, critic = runner.env.reset()
+    wall = 0.0
+    for it in range(8):
+        start = time.perf_counter()
+        obs, critic, batch, *_ = runner.collect(obs, critic)
+        runner.ppo.update(batch)
+        if it >= 2:
+            wall += time.perf_counter() - start
+print(n * steps * 6 / wall)
+"""
+
+
+def measure_baseline_tree(
+    tree: str | Path, num_envs: int = 8, steps_per_env: int = 96, threads: int = 1
+) -> float:
+    """Training samples/s of the source tree ``tree`` (PBHC mode, slow_squat), in a subprocess
+    whose imports resolve to that tree."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+    out = subprocess.run(
+        [sys.executable, "-c", _BASELINE_SCRIPT, str(num_envs), str(steps_per_env), str(threads)],
+        env=env, cwd=str(tree), capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -317,21 +373,40 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--teacher", action="store_true", help="with --train: the DAgger stage (QP labels)")
     parser.add_argument("--threads", type=int, default=1, help="with --train: torch threads")
+    parser.add_argument("--workers", type=int, default=1, help="with --train: env worker processes")
+    parser.add_argument(
+        "--baseline-tree",
+        type=Path,
+        help="with --train: also time this source tree's training (e.g. a worktree of an old commit) "
+        "at 8x96, 1 thread, in the same run",
+    )
     args = parser.parse_args(argv)
     if args.train is not None:
         print(
             f"training iterations on slow_squat ({'DAgger from the QP' if args.teacher else 'PBHC PPO'},"
-            f" {args.threads} torch thread(s)), us per sample; samples/s and ratio to raw physics"
+            f" {args.threads} torch thread(s), {args.workers} env process(es)), us per sample;"
+            " samples/s and ratio to raw physics on one thread"
         )
         keys = ("physics", "env", "inference", "teacher", "update", "other", "total")
-        print(f"{'layout':<8}" + "".join(f"{k:>10}" for k in keys) + f"{'samples/s':>11}{'raw phys':>10}{'ratio':>7}")
+        print(
+            f"{'layout':<8}"
+            + "".join(f"{k:>10}" for k in keys)
+            + f"{'samples/s':>11}{'raw phys':>10}{'ratio':>7}"
+        )
         for layout in args.train or ["8x96", "32x24"]:
             n, steps = (int(x) for x in layout.lower().split("x"))
-            t = measure_train(n, steps, threads=args.threads, teacher=args.teacher)
+            t = measure_train(n, steps, threads=args.threads, teacher=args.teacher, workers=args.workers)
             print(
                 f"{layout:<8}" + "".join(f"{t[k + '_us']:>10.0f}" for k in keys)
                 + f"{t['samples_per_s']:>11.0f}{t['raw_physics_steps_per_s']:>10.0f}{t['ratio_to_raw_physics']:>7.3f}"
             )  # fmt: skip
+            last = t["samples_per_s"]
+        if args.baseline_tree is not None:
+            base = measure_baseline_tree(args.baseline_tree)
+            print(
+                f"baseline {args.baseline_tree} (8x96, 1 thread, 1 process): {base:.0f} samples/s;"
+                f" the last layout above runs {last / base:.2f}x that"
+            )
         if not (args.env or args.qp is not None or args.retarget):
             return 0
     r = measure(args.steps, args.repeats)

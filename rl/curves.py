@@ -53,7 +53,9 @@ def evaluation_points(progress_csv: str | Path) -> dict[str, np.ndarray]:
     }
 
 
-def plot_evaluations(runs: dict[str, str | Path], out: str | Path, references: dict[str, float] | None = None):
+def plot_evaluations(
+    runs: dict[str, str | Path], out: str | Path, references: dict[str, float] | None = None
+):
     """ELR and E_mpbpe of each run's periodic evaluations against samples, on shared axes.
 
     ``runs``: label -> ``progress.csv``. ``references``: label -> an E_mpbpe [mm] drawn as a
@@ -88,3 +90,43 @@ def plot_evaluations(runs: dict[str, str | Path], out: str | Path, references: d
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``kungfubot curves RUN[=LABEL] ... --out FIG.png [--reference LABEL=MM ...]``: the
+    periodic evaluations (``kungfubot train --eval-every N``) of several runs on shared axes."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="kungfubot curves", description=main.__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="run folders (or progress.csv files), each optionally =LABEL")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--reference", nargs="*", default=[], metavar="LABEL=MM", help="horizontal E_mpbpe lines (mm)"
+    )
+    args = parser.parse_args(argv)
+    runs = {}
+    for item in args.runs:
+        path, _, label = item.partition("=")
+        path = Path(path)
+        csv_path = path / "progress.csv" if path.is_dir() else path
+        if not csv_path.is_file():
+            parser.error(f"no progress.csv at {csv_path}")
+        runs[label or path.name] = csv_path
+    references = {}
+    for item in args.reference:
+        label, _, value = item.rpartition("=")
+        references[label] = float(value)
+    out = plot_evaluations(runs, args.out, references)
+    for label, path in runs.items():
+        points = evaluation_points(path)
+        if len(points["samples"]):
+            best = int(np.lexsort((points["E_mpbpe_mm"], -points["elr"]))[0])
+            print(
+                f"{label}: {len(points['samples'])} evaluations, last ELR {points['elr'][-1]:.3f} "
+                f"E_mpbpe {points['E_mpbpe_mm'][-1]:.1f} mm; best ELR {points['elr'][best]:.3f} "
+                f"E_mpbpe {points['E_mpbpe_mm'][best]:.1f} mm at {points['samples'][best]:.0f} steps"
+            )
+        else:
+            print(f"{label}: no evaluations (trained without --eval-every)")
+    print(f"wrote {out}")
+    return 0

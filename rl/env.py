@@ -267,7 +267,11 @@ class TrackingEnv:
             bs, ref = self.batch_state, self.ref
             blocks.append(
                 reference_observation(
-                    bs.root_pos, bs.root_quat, ref.root_pos[k], ref.root_quat[k], ref.dof_pos[k],
+                    bs.root_pos,
+                    bs.root_quat,
+                    ref.root_pos[k],
+                    ref.root_quat[k],
+                    ref.dof_pos[k],
                     self.ref_dof_vel[k],
                 )  # fmt: skip
             )
@@ -276,6 +280,15 @@ class TrackingEnv:
         return obs.astype(np.float32), critic.astype(np.float32)
 
     # ------------------------------------------------------------------ teacher
+    @property
+    def base_qp_config(self):
+        """The QP configuration of the residual's base or the teacher."""
+        return self.qp[0].config if self.qp else None
+
+    def set_labelling(self, on: bool) -> None:
+        """No-op here (labels are computed when asked); ``ParallelTrackingEnv`` labels
+        eagerly in its workers and needs to know."""
+
     def teacher_actions(self) -> np.ndarray:
         """(N, 23): the QP's command at every world's current state, written as the action
         whose PD target gives the QP's joint torque there (``rl.teacher.action_for_command``).

@@ -90,7 +90,11 @@ class PolicyController:
             k = min(int(round(t * m.fps)) + 1, m.num_frames - 1)
             blocks.append(
                 reference_observation(
-                    state.root_pos, state.root_quat, m.root_pos[k], m.root_quat[k], m.dof_pos[k],
+                    state.root_pos,
+                    state.root_quat,
+                    m.root_pos[k],
+                    m.root_quat[k],
+                    m.dof_pos[k],
                     self.ref_dof_vel[k],
                 )  # fmt: skip
             )

@@ -136,3 +136,29 @@ def teacher_share(labels_so_far: int, mix_samples: int) -> float:
     if mix_samples <= 0:
         return 0.0
     return float(max(0.0, 1.0 - labels_so_far / mix_samples))
+
+
+class LabelledQP:
+    """A Controller that executes the QP's labels as the policy would: each step the QP's
+    command becomes ``action_for_command`` and is applied as the policy's PD target.
+    This is what DAgger's regression targets do on the robot (``--controller teacher``)."""
+
+    def __init__(self, qp):
+        from motion.config import load_robot_config
+
+        cfg = load_robot_config()
+        self.qp, self.name = qp, "teacher"
+        self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
+
+    def reset(self, motion, state) -> None:
+        self.qp.reset(motion, state)
+        self.stats = self.qp.stats
+
+    def act(self, state, t: float) -> Command:
+        from rl.env import ACTION_SCALE
+
+        command = self.qp.act(state, t)
+        action = action_for_command(
+            command, state.dof_pos, state.dof_vel, self.default, self.kp, self.kd, ACTION_SCALE
+        )
+        return Command.position(self.default + ACTION_SCALE * action, self.kp, self.kd)

@@ -12,8 +12,8 @@ step count, iteration, optimiser state and sigma carry on.
 from __future__ import annotations
 
 import argparse
-import csv
 import copy
+import csv
 import dataclasses
 import json
 import shutil
@@ -48,6 +48,7 @@ class TrainConfig:
     actor_obs: str = "pbhc"  # rl.env.ACTOR_OBS
     teacher: str = ""  # "qp": DAgger from the QP, then PPO (rl.teacher)
     eval_every: int = 0  # iterations between evaluations (0: none); eval/* columns of progress.csv
+    workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
     teacher_config: TeacherConfig = field(default_factory=TeacherConfig)
@@ -67,18 +68,21 @@ class Runner:
         self.config, self.out = config, out
         torch.manual_seed(config.seed)
         self.motion = motion = load_motion(config.motion)
-        self.env = TrackingEnv(
-            motion,
-            EnvConfig(
-                num_envs=config.num_envs,
-                residual=config.residual,
-                domain_randomization=DomainRandomization(pushes=config.pushes) if config.dr else None,
-                body_pos_frame=config.body_pos_frame,
-                actor_obs=config.actor_obs,
-                teacher=config.teacher == "qp",
-                seed=config.seed,
-            ),
+        env_config = EnvConfig(
+            num_envs=config.num_envs,
+            residual=config.residual,
+            domain_randomization=DomainRandomization(pushes=config.pushes) if config.dr else None,
+            body_pos_frame=config.body_pos_frame,
+            actor_obs=config.actor_obs,
+            teacher=config.teacher == "qp",
+            seed=config.seed,
         )
+        if config.workers > 1:
+            from rl.vec_env import ParallelTrackingEnv
+
+            self.env = ParallelTrackingEnv(config.motion, env_config, config.workers)
+        else:
+            self.env = TrackingEnv(motion, env_config)
         env = self.env
         self.model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, config.ppo)
         self.ppo = PPO(self.model, config.ppo)
@@ -137,13 +141,19 @@ class Runner:
         partial.replace(path)
         return path
 
+    def close(self) -> None:
+        """Stop the env's worker processes (a no-op for the in-process env)."""
+        close = getattr(self.env, "close", None)
+        if close is not None:
+            close()
+
     def _base_qp_record(self) -> str:
         """The residual's base QP configuration, so evaluation rebuilds the same base."""
         if not self.config.residual:
             return ""
         from wbc.controller import qp_config_json
 
-        return qp_config_json(self.env.qp[0].config)
+        return qp_config_json(self.env.base_qp_config)
 
     def load(self, path: Path) -> None:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
@@ -156,7 +166,10 @@ class Runner:
         self.phase = str(ckpt.get("phase", "ppo"))
         self.phase_iterations = int(ckpt.get("phase_iterations", 0))
         if self.config.teacher and self.phase != "dagger":
-            self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=self.config.teacher_config.ppo_min_lr)
+            self.env.set_labelling(False)
+            self.ppo.config = dataclasses.replace(
+                self.ppo.config, min_lr=self.config.teacher_config.ppo_min_lr
+            )
         if self.dagger is not None:  # the aggregate itself is not saved: a resumed DAgger starts it anew
             self.dagger.total = int(ckpt.get("labels", 0))
         log = self.out / "progress.csv"
@@ -249,7 +262,9 @@ class Runner:
             self.dagger.add(obs, labels.astype(np.float32))
             actions = np.where(use_teacher[:, None], labels, student)
             if self.config.teacher_config.explore_std > 0:
-                actions = actions + self.rng.normal(0.0, self.config.teacher_config.explore_std, actions.shape)
+                actions = actions + self.rng.normal(
+                    0.0, self.config.teacher_config.explore_std, actions.shape
+                )
             t2, physics = clock(), env.batch.physics_seconds
             obs, critic, _, dones, info = env.step(actions)
             physics = env.batch.physics_seconds - physics
@@ -272,12 +287,8 @@ class Runner:
 
         if self._eval_world is None:
             self._eval_world = World()
-        controller = PolicyController.from_model(
-            self.model, asdict(self.config), self._base_qp_record()
-        )
-        traj = rollout(
-            controller, self.motion, seed=EVAL_SEED, world=self._eval_world, init_dof_noise=0.02
-        )
+        controller = PolicyController.from_model(self.model, asdict(self.config), self._base_qp_record())
+        traj = rollout(controller, self.motion, seed=EVAL_SEED, world=self._eval_world, init_dof_noise=0.02)
         self.model.train()
         metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()
         return {"eval/elr": traj.elr, **{f"eval/{k}": metrics[k] for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")}}
@@ -288,6 +299,7 @@ class Runner:
         with torch.no_grad():
             self.model.log_std.fill_(float(np.log(tc.ppo_std)))
         self.ppo.lr = tc.ppo_lr
+        self.env.set_labelling(False)
         self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=tc.ppo_min_lr)
         self.phase, self.phase_iterations = ("warmup" if tc.critic_warmup > 0 else "ppo"), 0
 
@@ -432,14 +444,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--teacher-minutes", type=float, default=tc.minutes, help="wall time of DAgger")
     parser.add_argument("--teacher-samples", type=int, help="or a label budget for DAgger")
     parser.add_argument(
-        "--mix-samples", type=int, default=tc.mix_samples, help="labels over which the teacher's share falls 1 -> 0"
+        "--mix-samples",
+        type=int,
+        default=tc.mix_samples,
+        help="labels over which the teacher's share falls 1 -> 0",
     )
-    parser.add_argument("--critic-warmup", type=int, default=tc.critic_warmup, help="critic-only PPO iterations")
+    parser.add_argument(
+        "--critic-warmup", type=int, default=tc.critic_warmup, help="critic-only PPO iterations"
+    )
     parser.add_argument("--ppo-std", type=float, default=tc.ppo_std, help="action std when PPO takes over")
     parser.add_argument(
         "--explore-std", type=float, default=tc.explore_std, help="noise on DAgger's executed actions (DART)"
     )
     parser.add_argument("--eval-every", type=int, default=0, help="iterations between evaluations (0: none)")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="env worker processes (the QP labels run in them too)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
     args = parser.parse_args(argv)
@@ -452,7 +472,7 @@ def main(argv: list[str] | None = None) -> int:
         residual=args.residual, dr=args.dr, pushes=args.pushes, seed=args.seed,
         body_pos_frame=args.body_frame,
         actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
-        teacher=args.teacher or "", eval_every=args.eval_every,
+        teacher=args.teacher or "", eval_every=args.eval_every, workers=args.workers,
         ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
         teacher_config=TeacherConfig(
             minutes=args.teacher_minutes, max_samples=args.teacher_samples, mix_samples=args.mix_samples,
@@ -468,7 +488,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"resumed {args.resume}: iteration {runner.iteration}, {runner.total_steps} steps")
     with (out / "command.txt").open("a") as f:  # every command that contributed to this run
         f.write("kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n")
-    path = runner.train()
+    try:
+        path = runner.train()
+    finally:
+        runner.close()
     print(
         f"wrote {path} ({runner.total_steps} steps, {runner.iteration} iterations), curve {out / 'progress.csv'}"
     )

@@ -9,7 +9,14 @@ import pytest
 import torch
 
 from rl import rewards as R
-from rl.env import ACTION_SCALE, REFERENCE_OBS, EnvConfig, TrackingEnv, actor_obs_layout, reference_observation
+from rl.env import (
+    ACTION_SCALE,
+    REFERENCE_OBS,
+    EnvConfig,
+    TrackingEnv,
+    actor_obs_layout,
+    reference_observation,
+)
 from rl.teacher import DaggerDataset, action_for_command, command_torque, teacher_share
 from sim.command import Command
 
@@ -146,11 +153,16 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     out = tmp_path / "teacher"
     config = TrainConfig(
         motion="slow_squat", num_envs=4, steps_per_env=24, max_steps=96 * 12, save_every=100,
-        teacher="qp", actor_obs="reference", eval_every=10,
-        teacher_config=TeacherConfig(max_samples=96 * 9, mix_samples=96 * 6, critic_warmup=1, grad_steps=60),
+        teacher="qp", actor_obs="reference", eval_every=10, workers=2,
+        teacher_config=TeacherConfig(
+            max_samples=96 * 9, mix_samples=96 * 6, critic_warmup=1, grad_steps=30, batch_size=128
+        ),
     )  # fmt: skip
     runner = Runner(config, out)
-    runner.train(progress=False)
+    try:
+        runner.train(progress=False)
+    finally:
+        runner.close()
     rows = list(csv.DictReader((out / "progress.csv").open()))
     phases = [r["phase"] for r in rows]
     assert phases == ["dagger"] * 9 + ["warmup"] + ["ppo"] * 2
@@ -159,6 +171,41 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     shares = [float(r["teacher_share"]) for r in rows[:9]]
     assert shares[0] > 0.8 and shares[-1] == 0.0
     assert rows[9]["eval/elr"] != ""  # the periodic evaluation ran
-    assert float(runner.model.log_std.exp()[0]) == pytest.approx(config.teacher_config.ppo_std, rel=0.2)
+    assert float(runner.model.log_std.detach().exp()[0]) == pytest.approx(
+        config.teacher_config.ppo_std, rel=0.2
+    )
     result = track(load_motion("slow_squat"), f"rl:{out}", seeds=1)  # an ordinary rl: policy
     assert result["rollouts"][0]["frames"] > 10
+
+
+def test_worker_processes_step_exactly_as_one_env_labels_included():
+    """Two worker processes over 4 worlds against one in-process env over the same 4:
+    without RSI and DR every world starts alike, so observations, rewards, teacher
+    labels, and the batch-wide sigma and curricula must agree."""
+    from motion.io import load_motion
+    from rl.vec_env import ParallelTrackingEnv
+
+    config = EnvConfig(num_envs=4, rsi=False, teacher=True, actor_obs="reference")
+    single = TrackingEnv(load_motion("front_kick"), config)
+    parallel = ParallelTrackingEnv("front_kick", config, workers=2)
+    try:
+        rng = np.random.default_rng(3)
+        obs_a, critic_a = single.reset()
+        obs_b, critic_b = parallel.reset()
+        np.testing.assert_allclose(obs_a, obs_b)
+        for _ in range(25):
+            labels_a, labels_b = single.teacher_actions(), parallel.teacher_actions()
+            np.testing.assert_allclose(labels_a, labels_b, atol=1e-9)
+            actions = labels_a + rng.normal(0.0, 0.5, labels_a.shape)
+            obs_a, critic_a, rewards_a, dones_a, info_a = single.step(actions)
+            obs_b, critic_b, rewards_b, dones_b, info_b = parallel.step(actions)
+            np.testing.assert_allclose(obs_a, obs_b, atol=1e-6)
+            np.testing.assert_allclose(critic_a, critic_b, atol=1e-6)
+            np.testing.assert_allclose(rewards_a, rewards_b, atol=1e-6)
+            np.testing.assert_array_equal(dones_a, dones_b)
+        for key in ("sigma", "x_hat"):
+            assert getattr(single.sigma, key) == pytest.approx(getattr(parallel.sigma, key), rel=1e-9)
+        assert single.curricula.state_dict() == pytest.approx(parallel.curricula.state_dict())
+        assert single.sigma.x_hat != R.AdaptiveSigma().x_hat  # the errors did move it
+    finally:
+        parallel.close()
