@@ -162,14 +162,10 @@ def test_onnx_export_runs_as_a_controller(tmp_path):
 
 COMMITTED = {  # results/rl run -> the motion it was trained on
     "pbhc_horse_stance": "pbhc_motions/Horse-stance_pose.pkl",
-    "residual_horse_stance": "pbhc_motions/Horse-stance_pose.pkl",
     "pbhc_human_squat": "human_squat",
-    "residual_human_squat": "human_squat",
-    "residual_human_squat_root": "human_squat",
-    "residual_horse_stance_root": "pbhc_motions/Horse-stance_pose.pkl",
     "residual_human_squat_root_nodr": "human_squat",
-    "residual_horse_stance_root_nodr": "pbhc_motions/Horse-stance_pose.pkl",
     "residual_hooks_root_nodr": "pbhc_motions/Hooks_punch.pkl",
+    "residual_charleston_root_nodr": "pbhc_motions/Charleston_dance.pkl",
     "residual_horse_stance_root_nodr_qp2": "pbhc_motions/Horse-stance_pose.pkl",
 }
 
@@ -308,15 +304,13 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
     changed["base_qp"] = qp_config_json(QPConfig(backend="daqp", com_weight=33.0))
     torch.save(changed, tmp_path / "changed.pt")
     assert PolicyController(tmp_path / "changed.pt").qp.config.com_weight == 33.0
-    del changed["base_qp"]  # checkpoints from before the record: today's defaults, no ZMP plan
+    del changed["base_qp"]  # a residual without its base's record cannot be rebuilt
     torch.save(changed, tmp_path / "old.pt")
-    unrecorded = QPConfig(com_mpc=False, skip_swing_zmp=0.0, skip_swing_share=0.0)
-    assert PolicyController(tmp_path / "old.pt").qp.config == unrecorded
-    assert QPConfig().com_mpc
+    with pytest.raises(ValueError, match="base_qp"):
+        PolicyController(tmp_path / "old.pt")
     with pytest.raises(ValueError, match="no_such_field"):
-        qp_config_from_json(json.dumps({"no_such_field": 1.0}))
-    # a record from before a field existed gets the value that reproduces its controller
-    before = json.loads(qp_config_json(QPConfig(backend="daqp")))
-    del before["liftoff_capture_point"]
-    assert QPConfig().liftoff_capture_point
-    assert not qp_config_from_json(json.dumps(before)).liftoff_capture_point
+        qp_config_from_json(json.dumps({**json.loads(qp_config_json(QPConfig())), "no_such_field": 1.0}))
+    partial = json.loads(qp_config_json(QPConfig(backend="daqp")))
+    del partial["liftoff_capture_point"]  # a record must name every field: no silent defaults
+    with pytest.raises(ValueError, match="liftoff_capture_point"):
+        qp_config_from_json(json.dumps(partial))

@@ -209,3 +209,26 @@ def test_worker_processes_step_exactly_as_one_env_labels_included():
         assert single.sigma.x_hat != R.AdaptiveSigma().x_hat  # the errors did move it
     finally:
         parallel.close()
+
+
+@pytest.mark.slow
+def test_teacher_policy_tracks_the_slow_squat_without_the_qp(tmp_path):
+    """A real (short) run: 6 minutes of DAgger from the QP on slow_squat; the cloned policy,
+    run with no QP, finishes the clip on 3 of 3 noisy seeds within 3x the QP's error."""
+    from benchmarks.track import track
+    from motion.io import load_motion
+    from rl.teacher import TeacherConfig
+    from rl.train import Runner, TrainConfig
+
+    out = tmp_path / "squat"
+    config = TrainConfig(
+        motion="slow_squat", max_steps=None, minutes=7.0, teacher="qp", actor_obs="reference",
+        teacher_config=TeacherConfig(minutes=6.0),
+    )  # fmt: skip
+    runner = Runner(config, out)
+    runner.train(progress=False)
+    motion = load_motion("slow_squat")
+    policy = track(motion, f"rl:{out}", seeds=3, init_dof_noise=0.02)
+    qp = track(motion, "qp:daqp", seeds=3, init_dof_noise=0.02)
+    assert policy["mean"]["elr"] == 1.0
+    assert policy["mean"]["E_mpbpe_mm"] < 3.0 * qp["mean"]["E_mpbpe_mm"]

@@ -153,26 +153,6 @@ class QPConfig:
     timing: bool = False
 
 
-# Fields added after checkpoints began to record their base's config, with the value that
-# reproduces the controller from before each field existed.
-FIELDS_ADDED_LATER = {
-    "liftoff_capture_point": False,
-    "hand_weight": 0.0,
-    "hand_kp": 100.0,
-    "stance_leg_hold": False,
-    "stepping_com_scale": 1.0,
-    "com_centring": False,
-    "backup_backend": "",
-    "tangential_force_weight": 0.0,
-    "com_mpc": False,
-    "skip_swing_zmp": 0.0,
-    "skip_swing_share": 0.0,
-    "skip_swing_share_zmp": 0.05,
-    "anchor_time": 0.0,
-}
-UNRECORDED_BASE = {"com_mpc": False, "skip_swing_zmp": 0.0, "skip_swing_share": 0.0}
-
-
 def single_support_swings(schedule: np.ndarray) -> list[tuple[int, int, int]]:
     """``(foot, start, end)`` of each swing inside the clip (not touching its ends) on one
     foot while the others stand throughout (``schedule`` (T, feet), 1: stance)."""
@@ -229,22 +209,20 @@ def qp_config_overrides(items: list[str]) -> dict:
 
 
 def qp_config_from_json(record: str | None) -> QPConfig:
-    """The ``QPConfig`` a residual checkpoint recorded for its base controller (JSON of
-    its fields, backend included). A field the record predates takes its value from
-    before it existed (``FIELDS_ADDED_LATER``), so the base is the one the policy was
-    trained over. Fields this version does not know are an error: the base would silently
-    differ from training. Checkpoints from before bases were recorded get today's defaults
-    without the ZMP-preview CoM plan and with every swing taken (``UNRECORDED_BASE``):
-    their scores were measured over those, and the plan drives the CoM differently enough
-    to unbalance their residuals."""
+    """The ``QPConfig`` a residual checkpoint recorded for its base controller: JSON of
+    every field, backend included. A record that lacks a field, or has one this version
+    does not know, is an error: the base would silently differ from the one the policy
+    was trained over (old checkpoints carry full records; none relies on today's defaults)."""
     if not record:
-        return QPConfig(**UNRECORDED_BASE)
+        raise ValueError("the checkpoint records no base QP configuration (base_qp)")
     fields = json.loads(record)
     known = {f.name for f in dataclasses.fields(QPConfig)}
-    unknown = sorted(set(fields) - known)
+    unknown, missing = sorted(set(fields) - known), sorted(known - set(fields))
     if unknown:
         raise ValueError(f"recorded QP config has fields this version lacks: {unknown}")
-    return QPConfig(**{**FIELDS_ADDED_LATER, **fields})
+    if missing:
+        raise ValueError(f"recorded QP config lacks fields: {missing}")
+    return QPConfig(**fields)
 
 
 def qp_config_json(config: QPConfig) -> str:
