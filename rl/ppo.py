@@ -130,14 +130,16 @@ class PPO:
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
         self.lr = config.lr
 
-    def update(self, batch: dict[str, torch.Tensor], actor: bool = True) -> dict[str, float]:
+    def update(self, batch: dict[str, torch.Tensor], actor: bool = True, bc_coef: float = 0.0) -> dict[str, float]:
         """One PPO update on a collected batch. ``actor=False`` moves only the critic (the
-        value loss alone, the learning rate held): a warm-up for a policy that was cloned."""
+        value loss alone, the learning rate held): a warm-up for a policy that was cloned.
+        ``bc_coef`` > 0 adds ``bc_coef * mean((mu - labels)^2)`` to the loss, with the
+        teacher's actions in ``batch["labels"]`` (kickstarting)."""
         c, model = self.config, self.model
         n = batch["obs"].shape[0]
         adv = batch["advantages"].sum(dim=-1)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0, "lr_mean": 0.0}
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0, "lr_mean": 0.0, "bc_loss": 0.0}
         updates = 0
         for _ in range(c.epochs):
             order = torch.randperm(n)
@@ -154,6 +156,10 @@ class PPO:
                 value_loss = torch.max((values - ret) ** 2, (clipped - ret) ** 2).sum(-1).mean()
                 entropy = dist.entropy().sum(-1).mean()
                 loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                bc_loss = torch.zeros(())
+                if bc_coef > 0:
+                    bc_loss = torch.mean((dist.mean - batch["labels"][idx]) ** 2)
+                    loss = loss + bc_coef * bc_loss
                 if not actor:
                     loss = c.value_coef * value_loss
                 with torch.no_grad():  # KL of the new Gaussian from the old one, per sample
@@ -184,6 +190,7 @@ class PPO:
                     ("entropy", entropy),
                     ("kl", kl),
                     ("lr_mean", torch.tensor(self.lr)),
+                    ("bc_loss", bc_loss),
                 ):
                     stats[key] += float(value.detach())
                 updates += 1

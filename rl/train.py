@@ -108,6 +108,12 @@ class Runner:
         out.mkdir(parents=True, exist_ok=True)
 
     @property
+    def kickstarting(self) -> bool:
+        """PPO after DAgger with the teacher still labelling (``TeacherConfig.bc_coef`` > 0):
+        the actor loss adds ``bc_coef`` times the squared distance of its mean to the labels."""
+        return bool(self.config.teacher) and self.phase != "dagger" and self.config.teacher_config.bc_coef > 0
+
+    @property
     def frozen_obs_norm(self) -> bool:
         """A cloned actor's input statistics stay as it learned them: PPO's noisier rollouts
         would otherwise move them and with them the cloned policy (ELR 1.0 -> 0.5 within
@@ -166,12 +172,14 @@ class Runner:
         self.phase = str(ckpt.get("phase", "ppo"))
         self.phase_iterations = int(ckpt.get("phase_iterations", 0))
         if self.config.teacher and self.phase != "dagger":
-            self.env.set_labelling(False)
+            self.env.set_labelling(self.config.teacher_config.bc_coef > 0)
             self.ppo.config = dataclasses.replace(
                 self.ppo.config, min_lr=self.config.teacher_config.ppo_min_lr
             )
         if self.dagger is not None:  # the aggregate itself is not saved: a resumed DAgger starts it anew
             self.dagger.total = int(ckpt.get("labels", 0))
+            if self.learner is not None:  # the regression goes on from the saved (averaged) actor
+                self.learner.load_state_dict(self.model.actor.state_dict())
         log = self.out / "progress.csv"
         if log.exists():  # iterations after the checkpoint were lost with the kill: drop their rows
             lines = log.read_text().splitlines(keepends=True)
@@ -187,8 +195,15 @@ class Runner:
         }
         episode_lengths, errors = [], []
         timing, clock = self.timing, time.perf_counter
+        kickstart = self.kickstarting
+        if kickstart:
+            buf["labels"] = []
         for _ in range(steps):
             t0 = clock()
+            if kickstart:  # the teacher's action at the state the policy acts in
+                buf["labels"].append(torch.from_numpy(self.env.teacher_actions()).float())
+                timing["teacher"] += clock() - t0
+                t0 = clock()
             o, co = torch.from_numpy(obs), torch.from_numpy(critic)
             with torch.no_grad():
                 if not self.frozen_obs_norm:
@@ -299,7 +314,7 @@ class Runner:
         with torch.no_grad():
             self.model.log_std.fill_(float(np.log(tc.ppo_std)))
         self.ppo.lr = tc.ppo_lr
-        self.env.set_labelling(False)
+        self.env.set_labelling(tc.bc_coef > 0)
         self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=tc.ppo_min_lr)
         self.phase, self.phase_iterations = ("warmup" if tc.critic_warmup > 0 else "ppo"), 0
 
@@ -319,10 +334,13 @@ class Runner:
             "theta",
         ]
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
-        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean"]
+        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss"]
         columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
         columns += ["eval/elr", "eval/E_mpbpe_mm", "eval/E_g_mpbpe_mm"]
-        writer = csv.DictWriter(log, fieldnames=columns)
+        if not new_log:  # a resumed run keeps the columns its log began with
+            with log_path.open() as existing:
+                columns = next(csv.reader(existing))
+        writer = csv.DictWriter(log, fieldnames=columns, extrasaction="ignore")
         board = SummaryWriter(str(self.out / "tensorboard"))  # same scalars as the CSV, by step
         if new_log:
             writer.writeheader()
@@ -353,7 +371,9 @@ class Runner:
             else:
                 obs, critic, batch, lengths, errors = self.collect(obs, critic)
                 t1 = time.perf_counter()
-                stats = self.ppo.update(batch, actor=self.phase == "ppo")
+                stats = self.ppo.update(
+                    batch, actor=self.phase == "ppo", bc_coef=tc.bc_coef if self.kickstarting else 0.0
+                )
             self.timing["update"] = time.perf_counter() - t1
             steps = c.num_envs * c.steps_per_env
             self.iteration += 1
@@ -375,7 +395,7 @@ class Runner:
             )
             if stats is not None:
                 row["lr"] = stats["lr"]
-                row.update({k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean")})
+                row.update({k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss")})
                 mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
@@ -454,6 +474,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--ppo-std", type=float, default=tc.ppo_std, help="action std when PPO takes over")
     parser.add_argument(
+        "--bc-coef",
+        type=float,
+        default=tc.bc_coef,
+        help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "
+        "to PPO's actor loss (kickstarting; 0: plain PPO)",
+    )
+    parser.add_argument(
         "--explore-std", type=float, default=tc.explore_std, help="noise on DAgger's executed actions (DART)"
     )
     parser.add_argument("--eval-every", type=int, default=0, help="iterations between evaluations (0: none)")
@@ -477,6 +504,7 @@ def main(argv: list[str] | None = None) -> int:
         teacher_config=TeacherConfig(
             minutes=args.teacher_minutes, max_samples=args.teacher_samples, mix_samples=args.mix_samples,
             critic_warmup=args.critic_warmup, ppo_std=args.ppo_std, explore_std=args.explore_std,
+            bc_coef=args.bc_coef,
         ),
     )  # fmt: skip
     if args.teacher and args.residual:
