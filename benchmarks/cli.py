@@ -10,19 +10,26 @@ USAGE = """usage: kungfubot COMMAND ...
 commands:
   motion import SRC --out OUT.npz   convert a PBHC .pkl / retargeted .csv / .npz to a RobotMotion
   motion info FILE                  frames, fps, duration, root and joint ranges, validation
+  motion process SRC --out OUT.npz  human motion (BVH, SMPL/AMASS, GVHMR) through the pipeline to the G1
+  motion plot FILE --out FIG.png    joint curves, contacts, CoM / ZMP track
+  motion zmp-filter SRC --out OUT   move a motion's CoM so its ZMP stays in the support
   motion feasibility FILE           where the robot cannot perform it as given (torque, ZMP per window)
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
-  track MOTION --controller SPEC    roll out a controller (pd | onnx:PATH | qp[:BACKEND][,KEY=VALUE...]), print metrics
+  track MOTION --controller SPEC    roll out a controller, print metrics; SPEC: pd | qp[:BACKEND][,KEY=VALUE...]
+                                    | teacher[:...] | onnx:PATH | rl:CKPT | residual:CKPT
   train MOTION [--residual | --teacher qp] [--envs N] (--minutes M | --steps S) [--out DIR] [--resume DIR]
                                     PBHC PPO (a residual over the QP, or DAgger from the QP first);
                                     checkpoints + progress.csv (--eval-every N: ELR and errors on the way)
   curves RUN... --out FIG.png       the periodic evaluations of several runs against samples
+  rl export RUN --out FILE.pt       a slim checkpoint (no optimiser state) that rl: / residual: load
+  rl export-onnx RUN --out F.onnx   the actor as ONNX, with F.json (observation layout)
   bench [--quick] [--motions ...] [--controllers ...] [--workers N]
                                     controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
   render MOTION --controller SPEC --out FILE.mp4 [--gif]
                                     headless video with a ghost of the reference
-  perf [--qp]                       our world's step cost against a bare mj_step (and the QP's step)
+  perf [--qp] [--env] [--train ...] our world's step cost against a bare mj_step; the QP's step;
+                                    env throughput; a training iteration split into its parts
 """
 
 
@@ -49,6 +56,10 @@ def main(argv: list[str] | None = None) -> int:
         from rl.train import main as train_main
 
         return train_main(rest)
+    if command == "rl":
+        from rl.__main__ import main as rl_main
+
+        return rl_main(rest)
     if command == "curves":
         from rl.curves import main as curves_main
 

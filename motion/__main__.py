@@ -123,9 +123,8 @@ def _feasibility(motion: RobotMotion, args) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from motion.io import load_motion, save_motion
-
+def build_parser() -> argparse.ArgumentParser:
+    """``kungfubot motion``'s parser (its subcommands are listed by ``kungfubot --help``)."""
     parser = argparse.ArgumentParser(prog="kungfubot motion")
     sub = parser.add_subparsers(dest="command", required=True)
     p_import = sub.add_parser("import", help="convert SRC (.pkl, .csv, .npz) to a RobotMotion file")
@@ -175,7 +174,13 @@ def main(argv: list[str] | None = None) -> int:
     p_feas.add_argument("--zmp-tolerance", type=float, default=0.05, help="ZMP outside by more than this [m]")
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from motion.io import load_motion, save_motion
+
+    args = build_parser().parse_args(argv)
     if args.command == "import" and args.speed is not None and args.speed <= 0:
         print(f"error: --speed must be positive, got {args.speed}", file=sys.stderr)
         return 1

@@ -130,7 +130,9 @@ class PPO:
         self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
         self.lr = config.lr
 
-    def update(self, batch: dict[str, torch.Tensor], actor: bool = True, bc_coef: float = 0.0) -> dict[str, float]:
+    def update(
+        self, batch: dict[str, torch.Tensor], actor: bool = True, bc_coef: float = 0.0
+    ) -> dict[str, float]:
         """One PPO update on a collected batch. ``actor=False`` moves only the critic (the
         value loss alone, the learning rate held): a warm-up for a policy that was cloned.
         ``bc_coef`` > 0 adds ``bc_coef * mean((mu - labels)^2)`` to the loss, with the
@@ -139,7 +141,14 @@ class PPO:
         n = batch["obs"].shape[0]
         adv = batch["advantages"].sum(dim=-1)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "kl": 0.0, "lr_mean": 0.0, "bc_loss": 0.0}
+        stats = {
+            "policy_loss": 0.0,
+            "value_loss": 0.0,
+            "entropy": 0.0,
+            "kl": 0.0,
+            "lr_mean": 0.0,
+            "bc_loss": 0.0,
+        }
         updates = 0
         for _ in range(c.epochs):
             order = torch.randperm(n)

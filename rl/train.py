@@ -395,7 +395,12 @@ class Runner:
             )
             if stats is not None:
                 row["lr"] = stats["lr"]
-                row.update({k: stats[k] for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss")})
+                row.update(
+                    {
+                        k: stats[k]
+                        for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss")
+                    }
+                )
                 mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
