@@ -176,6 +176,10 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     )
     result = track(load_motion("slow_squat"), f"rl:{out}", seeds=1)  # an ordinary rl: policy
     assert result["rollouts"][0]["frames"] > 10
+    from rl.policy import export_onnx
+
+    onnx = track(load_motion("slow_squat"), f"onnx:{export_onnx(out, tmp_path / 'a.onnx')}", seeds=1)
+    assert onnx["rollouts"][0]["metrics"] == pytest.approx(result["rollouts"][0]["metrics"], rel=1e-3)
 
 
 def test_worker_processes_step_exactly_as_one_env_labels_included():
