@@ -66,7 +66,8 @@ class TeacherConfig:
 
     minutes: float = 20.0  # wall time of the DAgger stage (the rest of the budget is PPO)
     max_samples: int | None = None  # or a label budget (whichever ends first)
-    mix_samples: int = 60_000  # labels over which the teacher's share falls from 1 to 0
+    mix_samples: int = 60_000  # labels over which the teacher's share falls from 1 to min_share
+    min_share: float = 0.0  # the teacher's share after that
     batch_size: int = 512
     grad_steps: int = 40  # regression steps per DAgger iteration, on the aggregate (~1 s here)
     lr: float = 1e-3
@@ -132,11 +133,12 @@ def clone_step(
     return total / config.grad_steps
 
 
-def teacher_share(labels_so_far: int, mix_samples: int) -> float:
-    """DAgger's beta: the probability that the teacher's action is executed, 1 -> 0 linearly."""
+def teacher_share(labels_so_far: int, mix_samples: int, floor: float = 0.0) -> float:
+    """DAgger's beta: the probability that the teacher's action is executed, falling
+    linearly from 1 to ``floor`` over ``mix_samples`` labels."""
     if mix_samples <= 0:
-        return 0.0
-    return float(max(0.0, 1.0 - labels_so_far / mix_samples))
+        return floor
+    return float(max(floor, 1.0 - (1.0 - floor) * labels_so_far / mix_samples))
 
 
 class LabelledQP:

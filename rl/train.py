@@ -16,6 +16,7 @@ import copy
 import csv
 import dataclasses
 import json
+import os
 import shutil
 import sys
 import time
@@ -271,7 +272,8 @@ class Runner:
                 model.obs_norm.update(o)
                 model.critic_norm.update(torch.from_numpy(critic))
                 student = model.act_deterministic(o).numpy().astype(float)
-            beta = teacher_share(self.dagger.total, self.config.teacher_config.mix_samples)
+            tc = self.config.teacher_config
+            beta = teacher_share(self.dagger.total, tc.mix_samples, tc.min_share)
             use_teacher = self.rng.random(n) < beta
             executed += int(use_teacher.sum())
             self.dagger.add(obs, labels.astype(np.float32))
@@ -493,9 +495,14 @@ def main(argv: list[str] | None = None) -> int:
         "--workers", type=int, default=1, help="env worker processes (the QP labels run in them too)"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: run one training per core)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch threads (default: 1, one training per core; with --workers, every core: the "
+        "update runs while the workers wait)",
+    )
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or (1 if args.workers <= 1 else os.cpu_count() or 1))
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")
     config = TrainConfig(
@@ -508,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
         ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
         teacher_config=TeacherConfig(
             minutes=args.teacher_minutes, max_samples=args.teacher_samples, mix_samples=args.mix_samples,
+            min_share=args.min_share,
             critic_warmup=args.critic_warmup, ppo_std=args.ppo_std, explore_std=args.explore_std,
             bc_coef=args.bc_coef,
         ),

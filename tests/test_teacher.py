@@ -142,6 +142,7 @@ def test_dagger_aggregate_keeps_the_newest_labels_and_the_share_falls_to_zero():
     assert data.size == 5 and data.total == 6
     assert sorted(data.actions[:, 0].tolist()) == [0, 1, 1, 2, 2]  # the first label was dropped
     assert teacher_share(0, 100) == 1.0 and teacher_share(50, 100) == 0.5 and teacher_share(200, 100) == 0.0
+    assert teacher_share(50, 100, floor=0.2) == pytest.approx(0.6) and teacher_share(500, 100, 0.2) == 0.2
 
 
 def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
