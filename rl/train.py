@@ -477,6 +477,12 @@ def main(argv: list[str] | None = None) -> int:
         help="labels over which the teacher's share falls 1 -> 0",
     )
     parser.add_argument(
+        "--min-share",
+        type=float,
+        default=tc.min_share,
+        help="the teacher's share of DAgger's actions after --mix-samples",
+    )
+    parser.add_argument(
         "--critic-warmup", type=int, default=tc.critic_warmup, help="critic-only PPO iterations"
     )
     parser.add_argument("--ppo-std", type=float, default=tc.ppo_std, help="action std when PPO takes over")
