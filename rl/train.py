@@ -432,7 +432,8 @@ class Runner:
         return self.save()
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
+    """``kungfubot train``'s flags as a ``TrainConfig`` (and the parsed arguments)."""
     parser = argparse.ArgumentParser(prog="kungfubot train", description=__doc__.split("\n\n")[0])
     parser.add_argument("motion")
     parser.add_argument(
@@ -508,7 +509,6 @@ def main(argv: list[str] | None = None) -> int:
         "update runs while the workers wait)",
     )
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads or (1 if args.workers <= 1 else os.cpu_count() or 1))
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")
     config = TrainConfig(
@@ -528,6 +528,12 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     if args.teacher and args.residual:
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
+    return config, args
+
+
+def main(argv: list[str] | None = None) -> int:
+    config, args = parse_command_line(argv)
+    torch.set_num_threads(args.threads or (1 if args.workers <= 1 else os.cpu_count() or 1))
     out = args.resume or args.out
     runner = Runner(config, out)
     if args.resume:

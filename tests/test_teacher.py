@@ -237,3 +237,20 @@ def test_teacher_policy_tracks_the_slow_squat_without_the_qp(tmp_path):
     qp = track(motion, "qp:daqp", seeds=3, init_dof_noise=0.02)
     assert policy["mean"]["elr"] == 1.0
     assert policy["mean"]["E_mpbpe_mm"] < 3.0 * qp["mean"]["E_mpbpe_mm"]
+
+
+def test_every_teacher_flag_reaches_the_training_config():
+    from rl.train import parse_command_line
+
+    config, _ = parse_command_line(
+        "slow_squat --teacher qp --minutes 3 --teacher-minutes 1.5 --teacher-samples 900 --mix-samples 500"
+        " --min-share 0.25 --critic-warmup 4 --ppo-std 0.15 --bc-coef 0.5 --explore-std 0.05"
+        " --eval-every 7 --workers 2".split()
+    )
+    tc = config.teacher_config
+    assert (config.teacher, config.actor_obs, config.eval_every, config.workers) == ("qp", "reference", 7, 2)
+    assert (tc.minutes, tc.max_samples, tc.mix_samples, tc.min_share) == (1.5, 900, 500, 0.25)
+    assert (tc.critic_warmup, tc.ppo_std, tc.bc_coef, tc.explore_std) == (4, 0.15, 0.5, 0.05)
+    assert parse_command_line(["slow_squat", "--steps", "10"])[0].actor_obs == "pbhc"
+    with pytest.raises(SystemExit):
+        parse_command_line(["slow_squat", "--steps", "10", "--teacher", "qp", "--residual"])
