@@ -22,7 +22,7 @@ VARIANTS = {
 
 
 def foot_slide_mm(motion) -> float:
-    from motion.robot import default_robot
+    from robot.model import default_robot
 
     robot = default_robot()
     feet = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, robot.config.feet_bodies)

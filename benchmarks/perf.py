@@ -16,7 +16,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from motion.config import load_robot_config
+from robot.config import load_robot_config
 from sim.command import Command
 from sim.world import World
 
@@ -258,7 +258,7 @@ def measure_train(
 
 def _raw_physics(num_envs: int, count: int = 200) -> float:
     """Bare ``mj_step``s of ``num_envs`` fresh worlds under a PD hold [control steps/s]."""
-    from motion.config import load_robot_config
+    from robot.config import load_robot_config
 
     cfg = load_robot_config()
     worlds = [World() for _ in range(num_envs)]

@@ -14,7 +14,7 @@ and times the Pinocchio terms of one step (``DynamicsState.compute``) against th
 ``kungfubot perf --qp`` runs the same code with the simulator in between, which costs
 cache misses on top (compare the two on one machine).
 
-``--builds`` instead compares proxsuite's three compiled builds (``motion.proxsuite_build``),
+``--builds`` instead compares proxsuite's three compiled builds (``robot.proxsuite_build``),
 each in its own process as only one can be loaded: per build, the median warm solve of
 the recorded sequence and how many distinct solution sequences (bit for bit) fresh
 solver objects return for it, with the heap moved between them. 1 means reproducible.
@@ -85,7 +85,7 @@ def build_check(motion_name: str, steps: int, solvers: int = 12) -> dict:
     their solution sequences and the pooled median solve [us]."""
     import hashlib
 
-    from motion.proxsuite_build import loaded_build
+    from robot.proxsuite_build import loaded_build
 
     problems, _, _ = record_problems(motion_name, steps)
     digests, times, ballast = set(), [], []
@@ -110,7 +110,7 @@ def compare_builds(motion_name: str, steps: int) -> int:
     import subprocess
     import sys
 
-    from motion.proxsuite_build import BUILDS, ENV
+    from robot.proxsuite_build import BUILDS, ENV
 
     rows = []
     for build in BUILDS:

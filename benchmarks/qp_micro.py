@@ -3,7 +3,7 @@ against the alternative it replaced, timed in one run (ratios are what to compar
 absolute figures move with the machine's load).
 
 * the support polygon's hull of 8 sole corners: monotone chain against Qhull;
-* a polygon's vertex successors (``motion.support``, some 15 times a step with the ZMP
+* a polygon's vertex successors (``robot.support``, some 15 times a step with the ZMP
   plan): slice concatenation against ``np.roll``;
 * mirroring the 29 x 29 mass matrix Pinocchio fills in its upper triangle: index copy
   against ``np.triu``;
@@ -26,8 +26,8 @@ def main() -> int:
     import pinocchio as pin
     from scipy.spatial import ConvexHull
 
-    from motion import support
-    from motion.robot import default_robot
+    from robot import support
+    from robot.model import default_robot
 
     points = np.random.default_rng(0).normal(size=(8, 2))
     chain = _us(lambda: support.convex_hull(points), 5000)

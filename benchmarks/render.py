@@ -46,7 +46,7 @@ def render_frames(
     import mujoco
     from PIL import Image, ImageDraw
 
-    from motion.robot import default_robot
+    from robot.model import default_robot
     from sim.world import World
 
     world = World()

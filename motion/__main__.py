@@ -13,7 +13,7 @@ from motion.format import MotionValidationError, RobotMotion
 
 
 def info(motion: RobotMotion, source: str) -> str:
-    from motion.config import load_robot_config
+    from robot.config import load_robot_config
 
     cfg = load_robot_config()
     lines = [

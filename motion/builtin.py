@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from motion.config import assets_dir, load_robot_config
 from motion.format import RobotMotion
-from motion.robot import RobotModel, default_robot
+from robot.config import assets_dir, load_robot_config
+from robot.model import RobotModel, default_robot
 
 FPS = 50.0
 SOLE_BELOW_ANKLE = 0.035  # sole of the foot box below the ankle-roll frame [m] (assets/g1.toml box)

@@ -14,9 +14,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from motion import rotations
 from motion.format import RobotMotion
-from motion.robot import RobotModel, default_robot
+from robot import rotations
+from robot.model import RobotModel, default_robot
 
 
 @dataclass

@@ -25,11 +25,11 @@ import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
 
-from motion import support
 from motion.correct import sole_points
 from motion.feasibility import GRAVITY, check_feasibility
 from motion.format import RobotMotion
-from motion.robot import RobotModel, default_robot
+from robot import support
+from robot.model import RobotModel, default_robot
 
 
 @dataclass

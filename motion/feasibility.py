@@ -22,10 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from motion import support
 from motion.correct import sole_points
 from motion.format import RobotMotion
-from motion.robot import RobotModel, default_robot
+from robot import support
+from robot.model import RobotModel, default_robot
 
 GRAVITY = 9.81
 

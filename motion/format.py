@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from motion import rotations
-from motion.config import load_robot_config
+from robot import rotations
+from robot.config import load_robot_config
 
 QUAT_NORM_TOL = 1e-3
 JOINT_LIMIT_TOL = 1e-3  # rad; retargeted data often sits on a limit up to rounding

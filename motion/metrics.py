@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motion.format import RobotMotion
-from motion.robot import RobotModel, default_robot
+from robot.model import RobotModel, default_robot
 
 METRIC_KEYS = (
     "E_g_mpbpe_mm",

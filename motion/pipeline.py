@@ -23,7 +23,7 @@ from motion.filter import FilterConfig, stability_filter
 from motion.format import RobotMotion
 from motion.human import HumanMotion
 from motion.retarget import RetargetConfig, Retargeter, skeletons
-from motion.robot import default_robot
+from robot.model import default_robot
 
 
 @dataclass

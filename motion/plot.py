@@ -9,7 +9,7 @@ import pinocchio as pin
 
 from motion.feasibility import check_feasibility
 from motion.format import RobotMotion
-from motion.robot import default_robot
+from robot.model import default_robot
 
 GROUPS = (("legs", slice(0, 12)), ("waist", slice(12, 15)), ("arms", slice(15, 23)))
 

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from motion.config import assets_dir
 from motion.format import RobotMotion
-from motion.proxsuite_build import load_proxqp
-from motion.robot import RobotModel, default_robot
+from robot.config import assets_dir
+from robot.model import RobotModel, default_robot
+from robot.proxsuite_build import load_proxqp
 
 
 @functools.cache

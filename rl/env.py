@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from motion import rotations
-from motion.config import load_robot_config
 from motion.format import RobotMotion
-from motion.robot import default_robot
 from rl import rewards as R
+from robot import rotations
+from robot.config import load_robot_config
+from robot.model import default_robot
 from sim.batch import BatchState, WorldBatch
 from sim.command import State
 from sim.randomization import DomainRandomization

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.config import load_robot_config
 from motion.format import RobotMotion
+from robot.config import load_robot_config
 from sim.command import Command, State
 
 ACTION_SCALE = 0.25

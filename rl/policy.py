@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from motion.config import load_robot_config
 from motion.format import RobotMotion
 from rl.env import (
     ACTION_CLIP,
@@ -20,6 +19,7 @@ from rl.env import (
     reference_observation,
 )
 from rl.ppo import ActorCritic, PPOConfig
+from robot.config import load_robot_config
 from sim.command import Command, State
 
 

@@ -147,7 +147,7 @@ class LabelledQP:
     This is what DAgger's regression targets do on the robot (``--controller teacher``)."""
 
     def __init__(self, qp):
-        from motion.config import load_robot_config
+        from robot.config import load_robot_config
 
         cfg = load_robot_config()
         self.qp, self.name = qp, "teacher"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from motion.config import load_robot_config
 from motion.format import RobotMotion
+from robot.config import load_robot_config
 from sim.command import Command, State
 
 

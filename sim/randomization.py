@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from motion.config import RobotConfig, load_robot_config
+from robot.config import RobotConfig, load_robot_config
 from sim.world import Push, WorldConfig
 
 

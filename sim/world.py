@@ -18,8 +18,8 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-from motion.config import RobotConfig, load_robot_config
-from motion.rotations import rotate_inverse
+from robot.config import RobotConfig, load_robot_config
+from robot.rotations import rotate_inverse
 from sim.command import Command, State
 
 FLOOR_CONTYPE = 1  # floor collides with robot geoms (conaffinity 1); robot geoms never with each other

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from motion.builtin import BUILTIN_CLIPS, SOLE_BELOW_ANKLE, make_builtin
-from motion.config import assets_dir
 from motion.format import RobotMotion
-from motion.robot import default_robot
+from robot.config import assets_dir
+from robot.model import default_robot
 
 
 @pytest.mark.parametrize("name", sorted(BUILTIN_CLIPS))

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from motion import rotations
-from motion.robot import RobotModel
+from robot import rotations
+from robot.model import RobotModel
 from sim.world import World
 
 

@@ -13,8 +13,6 @@ import numpy as np
 import pytest
 
 import motion.io as mio
-from motion import rotations
-from motion.config import load_robot_config
 from motion.format import MotionValidationError, RobotMotion
 from motion.io import (
     MotionNotFoundError,
@@ -29,6 +27,8 @@ from motion.io import (
 )
 from motion.io.csv import G1_29DOF_JOINT_NAMES
 from motion.io.pbhc import pose_aa_from_motion, safe_load_pickle
+from robot import rotations
+from robot.config import load_robot_config
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 PBHC_DIR = SHARED_DATA / "pbhc_motions"

@@ -164,7 +164,7 @@ def test_stance_feet_targets_are_locked_where_they_touched_down():
 def test_hard_foot_lock_keeps_standing_feet_still():
     from motion.human_library import human_clips
     from motion.pipeline import PipelineConfig, process
-    from motion.robot import default_robot
+    from robot.model import default_robot
 
     human = human_clips()["squat"]
     motion, _ = process(human, PipelineConfig(skeleton="cmu", hard_foot_lock=True, transition_seconds=0.0))
@@ -218,7 +218,7 @@ def test_inserted_steps_plant_the_feet_and_move_them_only_while_swinging():
     still (< 1 mm/frame), inside one it travels to the reference foot's position at the
     goal frame and clears the floor, and the contact mask is 0 exactly there."""
     from benchmarks.reference_rewrites import insert_steps
-    from motion.robot import default_robot
+    from robot.model import default_robot
 
     motion = load_motion("horse_stance_punch").resample(50).slice(0, 80)
     robot = default_robot()

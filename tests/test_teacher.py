@@ -22,8 +22,8 @@ from sim.command import Command
 
 
 def test_label_pd_target_reproduces_the_qp_torque_at_the_labelled_state():
-    from motion.config import load_robot_config
     from motion.io import load_motion
+    from robot.config import load_robot_config
     from sim.world import World
     from wbc.controller import QPConfig, QPController
 
@@ -97,7 +97,7 @@ def test_curriculum_scales_only_pbhc_penalty_terms():
 
 
 def test_reference_observation_is_zero_error_at_the_reference_and_rotates_with_the_robot():
-    from motion import rotations
+    from robot import rotations
 
     yaw = rotations.from_axis_angle(np.array([0.0, 0.0, 1.0]), np.array(np.pi / 2))
     ident = np.array([1.0, 0.0, 0.0, 0.0])

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from benchmarks.track import track
-from motion import support
 from motion.io import load_motion
+from robot import support
 from sim.command import Command
 from sim.rollout import rollout
 from sim.world import Push, World, WorldConfig
@@ -142,11 +142,11 @@ def test_proxqp_solutions_do_not_depend_on_where_the_solver_lives():
     solver objects, each allocated after a differently sized array, gives the same bits
     every time. proxsuite's vectorised builds fail this in some processes and not in
     others (two distinct sequences out of twelve solvers in most of ours), and a rollout near its balance limit turns such bits into a
-    different fall frame: ``motion.proxsuite_build`` loads the generic build instead."""
+    different fall frame: ``robot.proxsuite_build`` loads the generic build instead."""
     import os
 
     from benchmarks.qp_floor import build_check
-    from motion.proxsuite_build import DEFAULT_BUILD, ENV
+    from robot.proxsuite_build import DEFAULT_BUILD, ENV
 
     chosen = os.environ.get(ENV, DEFAULT_BUILD)
     if chosen != "generic":

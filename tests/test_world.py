@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from motion.config import load_robot_config
+from robot.config import load_robot_config
 from sim.command import Command
 from sim.world import Push, World, WorldConfig
 

@@ -26,11 +26,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from motion import support
 from motion.contact import stance_mask
 from motion.correct import sole_points
 from motion.format import RobotMotion
-from motion.robot import RobotModel
+from robot import support
+from robot.model import RobotModel
 from sim.command import Command, State
 from wbc import constraints as cons
 from wbc.dynamics import DynamicsState, state_to_pinocchio

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from motion.robot import RobotModel
+from robot.model import RobotModel
 from sim.command import State
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED

@@ -56,8 +56,8 @@ class QPResult:
 
 def import_qpsolvers():
     """qpsolvers, imported after proxsuite's build is chosen (it imports proxsuite itself:
-    ``motion.proxsuite_build``)."""
-    from motion.proxsuite_build import load_proxqp
+    ``robot.proxsuite_build``)."""
+    from robot.proxsuite_build import load_proxqp
 
     load_proxqp()
     import qpsolvers
@@ -76,7 +76,7 @@ class QPSolver:
         self._initialised = False
         self._last: np.ndarray | None = None
         if backend == "proxqp":
-            from motion.proxsuite_build import load_proxqp
+            from robot.proxsuite_build import load_proxqp
 
             proxqp = load_proxqp()
             self._proxqp_mod = proxqp

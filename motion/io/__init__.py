@@ -14,10 +14,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from motion.config import assets_dir
 from motion.format import MotionValidationError, RobotMotion
 from motion.io.csv import read_csv, write_csv
 from motion.io.pbhc import UnsafePickleError, read_pbhc, read_pbhc_arrays, write_pbhc
+from robot.config import assets_dir
 
 __all__ = [
     "MotionNotFoundError",

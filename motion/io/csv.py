@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from motion import rotations
-from motion.config import load_robot_config
 from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
+from robot import rotations
+from robot.config import load_robot_config
 
 __all__ = ["G1_29DOF_JOINT_NAMES", "ROOT_COLUMNS", "read_csv", "write_csv"]
 

@@ -38,9 +38,9 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from motion import rotations
-from motion.config import load_robot_config
 from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
+from robot import rotations
+from robot.config import load_robot_config
 
 __all__ = [
     "UnsafePickleError",

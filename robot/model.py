@@ -13,8 +13,8 @@ import functools
 import numpy as np
 import pinocchio as pin
 
-from motion.config import RobotConfig, load_robot_config
-from motion.rotations import wxyz_to_xyzw
+from robot.config import RobotConfig, load_robot_config
+from robot.rotations import wxyz_to_xyzw
 
 
 class RobotModel:
