@@ -71,10 +71,10 @@ def _trace(
     every: int = 3,
     control_hz: int | None = None,
 ) -> None:
-    from motion.correct import sole_points
     from motion.feasibility import check_feasibility
     from robot import support
     from robot.model import default_robot
+    from robot.support import sole_points
     from sim.rollout import initial_dof_noise
     from sim.world import World, WorldConfig
     from wbc.controller import QPController

@@ -17,6 +17,7 @@ import numpy as np
 from motion.format import RobotMotion
 from robot import rotations
 from robot.model import RobotModel, default_robot
+from robot.support import sole_points
 
 
 @dataclass
@@ -24,21 +25,6 @@ class CorrectionReport:
     shift_mm_mean: float
     shift_mm_max: float
     contact_frames: int
-
-
-def sole_points(robot: RobotModel | None = None, margin: float = 0.0) -> dict[str, np.ndarray]:
-    """The 4 bottom corners of each foot box, in its ankle-roll frame, moved ``margin``
-    inwards in x and y (a controller's safety margin on the support)."""
-    robot = robot or default_robot()
-    out = {}
-    for box in robot.config.collision_boxes:
-        if box.body in robot.config.feet_bodies:
-            hx, hy, hz = box.half_size[0] - margin, box.half_size[1] - margin, box.half_size[2]
-            cx, cy, cz = box.pos
-            out[box.body] = np.array(
-                [[cx + sx * hx, cy + sy * hy, cz - hz] for sx in (1, -1) for sy in (1, -1)]
-            )
-    return out
 
 
 def lowest_sole_height(motion: RobotMotion, robot: RobotModel | None = None) -> np.ndarray:

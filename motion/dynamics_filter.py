@@ -25,11 +25,12 @@ import numpy as np
 import pinocchio as pin
 import scipy.sparse as sp
 
-from motion.correct import sole_points
-from motion.feasibility import GRAVITY, check_feasibility
+from motion.feasibility import check_feasibility
 from motion.format import RobotMotion
 from robot import support
+from robot.config import GRAVITY
 from robot.model import RobotModel, default_robot
+from robot.support import sole_points
 
 
 @dataclass

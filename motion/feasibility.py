@@ -22,12 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from motion.correct import sole_points
 from motion.format import RobotMotion
 from robot import support
+from robot.config import GRAVITY
 from robot.model import RobotModel, default_robot
-
-GRAVITY = 9.81
+from robot.support import sole_points
 
 
 @dataclass

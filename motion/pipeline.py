@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from motion.contact import pbhc_contact_mask, stance_mask
-from motion.correct import add_transitions, correct_height, sole_points
+from motion.correct import add_transitions, correct_height
 from motion.dynamics_filter import dynamics_filter
 from motion.feasibility import check_feasibility
 from motion.filter import FilterConfig, stability_filter
@@ -24,6 +24,7 @@ from motion.format import RobotMotion
 from motion.human import HumanMotion
 from motion.retarget import RetargetConfig, Retargeter, skeletons
 from robot.model import default_robot
+from robot.support import sole_points
 
 
 @dataclass

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+GRAVITY = 9.81  # [m/s^2], the one value every layer uses (MuJoCo's default; Pinocchio's is 9.81 too)
+
 
 def assets_dir() -> Path:
     """Folder holding the robot config and the built-in motions."""

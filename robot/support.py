@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from robot.model import RobotModel
 
 
 def convex_hull(points: np.ndarray) -> np.ndarray:
@@ -116,4 +121,22 @@ def project_many(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
     if len(hull) >= 3:  # outward normal (ab_y, -ab_x): inside where no edge has the point outside
         inside = (rel[..., 0] * ab[:, 1] - rel[..., 1] * ab[:, 0] <= 0).all(axis=1)
         out[inside] = points[inside]
+    return out
+
+
+def sole_points(robot: RobotModel | None = None, margin: float = 0.0) -> dict[str, np.ndarray]:
+    """The 4 bottom corners of each foot box, in its ankle-roll frame, moved ``margin``
+    inwards in x and y (a controller's safety margin on the support)."""
+    if robot is None:
+        from robot.model import default_robot
+
+        robot = default_robot()
+    out = {}
+    for box in robot.config.collision_boxes:
+        if box.body in robot.config.feet_bodies:
+            hx, hy, hz = box.half_size[0] - margin, box.half_size[1] - margin, box.half_size[2]
+            cx, cy, cz = box.pos
+            out[box.body] = np.array(
+                [[cx + sx * hx, cy + sy * hy, cz - hz] for sx in (1, -1) for sy in (1, -1)]
+            )
     return out

@@ -27,10 +27,11 @@ import numpy as np
 import pinocchio as pin
 
 from motion.contact import stance_mask
-from motion.correct import sole_points
 from motion.format import RobotMotion
 from robot import support
+from robot.config import GRAVITY
 from robot.model import RobotModel
+from robot.support import sole_points
 from sim.command import Command, State
 from wbc import constraints as cons
 from wbc.dynamics import DynamicsState, state_to_pinocchio
@@ -539,7 +540,7 @@ class QPController:
     def _pendulum_omega(dyn: DynamicsState, ground: float) -> float:
         """``w = sqrt(g / h)`` of the linear inverted pendulum, ``h`` the CoM height over
         ``ground`` (at least 0.2 m)."""
-        return float(np.sqrt(9.81 / max(float(dyn.com[2]) - ground, 0.2)))
+        return float(np.sqrt(GRAVITY / max(float(dyn.com[2]) - ground, 0.2)))
 
     def _corner_terms(self, dyn: DynamicsState, foot: int) -> tuple[np.ndarray, np.ndarray]:
         """World positions (4, 3) and heights (4,) of a foot's sole corners at ``dyn``'s
