@@ -13,6 +13,7 @@ each step (``labelling``), so the QP solves run in parallel.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -80,6 +81,8 @@ class ParallelTrackingEnv:
         sizes = [len(s) for s in np.array_split(np.arange(config.num_envs), workers)]
         self.slices = np.cumsum([0, *sizes])
         context = mp.get_context("spawn")  # no forked torch or MuJoCo state
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")  # the workers inherit it: one core each, no BLAS threads
         self.conns, self.processes = [], []
         for i, size in enumerate(sizes):
             parent, child = context.Pipe()

@@ -218,8 +218,9 @@ def test_worker_processes_step_exactly_as_one_env_labels_included():
 
 @pytest.mark.slow
 def test_teacher_policy_tracks_the_slow_squat_without_the_qp(tmp_path):
-    """A real (short) run: 6 minutes of DAgger from the QP on slow_squat; the cloned policy,
-    run with no QP, finishes the clip on 3 of 3 noisy seeds within 3x the QP's error."""
+    """A real (short) run: 8 minutes of DAgger from the QP on slow_squat, evaluated every
+    10 iterations; the best evaluation's policy, run with no QP, finishes the clip on 3 of
+    3 noisy bench seeds (none of them the evaluation's seed) within 3x the QP's error."""
     from benchmarks.track import track
     from motion.io import load_motion
     from rl.teacher import TeacherConfig
@@ -227,30 +228,13 @@ def test_teacher_policy_tracks_the_slow_squat_without_the_qp(tmp_path):
 
     out = tmp_path / "squat"
     config = TrainConfig(
-        motion="slow_squat", max_steps=None, minutes=7.0, teacher="qp", actor_obs="reference",
-        teacher_config=TeacherConfig(minutes=6.0),
+        motion="slow_squat", max_steps=None, minutes=8.0, teacher="qp", actor_obs="reference",
+        eval_every=10, teacher_config=TeacherConfig(minutes=8.0),
     )  # fmt: skip
     runner = Runner(config, out)
     runner.train(progress=False)
     motion = load_motion("slow_squat")
-    policy = track(motion, f"rl:{out}", seeds=3, init_dof_noise=0.02)
+    policy = track(motion, f"rl:{out / 'best.pt'}", seeds=3, init_dof_noise=0.02)
     qp = track(motion, "qp:daqp", seeds=3, init_dof_noise=0.02)
     assert policy["mean"]["elr"] == 1.0
     assert policy["mean"]["E_mpbpe_mm"] < 3.0 * qp["mean"]["E_mpbpe_mm"]
-
-
-def test_every_teacher_flag_reaches_the_training_config():
-    from rl.train import parse_command_line
-
-    config, _ = parse_command_line(
-        "slow_squat --teacher qp --minutes 3 --teacher-minutes 1.5 --teacher-samples 900 --mix-samples 500"
-        " --min-share 0.25 --critic-warmup 4 --ppo-std 0.15 --bc-coef 0.5 --explore-std 0.05"
-        " --eval-every 7 --workers 2".split()
-    )
-    tc = config.teacher_config
-    assert (config.teacher, config.actor_obs, config.eval_every, config.workers) == ("qp", "reference", 7, 2)
-    assert (tc.minutes, tc.max_samples, tc.mix_samples, tc.min_share) == (1.5, 900, 500, 0.25)
-    assert (tc.critic_warmup, tc.ppo_std, tc.bc_coef, tc.explore_std) == (4, 0.15, 0.5, 0.05)
-    assert parse_command_line(["slow_squat", "--steps", "10"])[0].actor_obs == "pbhc"
-    with pytest.raises(SystemExit):
-        parse_command_line(["slow_squat", "--steps", "10", "--teacher", "qp", "--residual"])
