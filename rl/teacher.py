@@ -31,21 +31,6 @@ def command_torque(command: Command, dof_pos: np.ndarray, dof_vel: np.ndarray) -
     return command.kp * (command.q - dof_pos) + command.kd * (command.dq - dof_vel) + command.tau
 
 
-def action_for_torque(
-    tau: np.ndarray,
-    dof_pos: np.ndarray,
-    dof_vel: np.ndarray,
-    default_dof_pos: np.ndarray,
-    kp: np.ndarray,
-    kd: np.ndarray,
-    action_scale: float,
-) -> np.ndarray:
-    """The action whose PD target ``q_default + s a`` (target velocity 0, gains kp, kd) gives
-    the joint torque ``tau`` at the state ``(dof_pos, dof_vel)``."""
-    target = dof_pos + (tau + kd * dof_vel) / kp
-    return (target - default_dof_pos) / action_scale
-
-
 def action_for_command(
     command: Command,
     dof_pos: np.ndarray,
@@ -55,9 +40,12 @@ def action_for_command(
     kd: np.ndarray,
     action_scale: float,
 ) -> np.ndarray:
-    """``command`` (any impedance + feed-forward) as the policy's action at this state."""
+    """``command`` (any impedance + feed-forward) as the policy's action at this state: the
+    action whose PD target ``q_default + s a`` (target velocity 0, gains kp, kd) gives the
+    joint torque ``command`` asks for at ``(dof_pos, dof_vel)``."""
     tau = command_torque(command, dof_pos, dof_vel)
-    return action_for_torque(tau, dof_pos, dof_vel, default_dof_pos, kp, kd, action_scale)
+    target = dof_pos + (tau + kd * dof_vel) / kp
+    return (target - default_dof_pos) / action_scale
 
 
 @dataclass

@@ -148,8 +148,14 @@ class ParallelTrackingEnv:
         self._labels = np.concatenate([p[5] for p in parts]) if self.labelling else None
         self.batch.per_worker = np.array([p[6] for p in parts])
         weights = np.diff(self.slices) / self.config.num_envs
-        errors = {k: float(sum(w * info["errors"][k] for w, info in zip(weights, infos, strict=True)))
-                  for k in infos[0]["errors"]}  # fmt: skip
+
+        def batch_mean(key: str) -> dict[str, float]:  # the workers' means, weighted by their worlds
+            return {
+                k: float(sum(w * i[key][k] for w, i in zip(weights, infos, strict=True)))
+                for k in infos[0][key]
+            }
+
+        errors = batch_mean("errors")
         self.sigma.update(errors)
         self.curricula.episodes_ended(np.concatenate([info["ended_lengths"] for info in infos]))
         self.curricula.step()
@@ -159,10 +165,7 @@ class ParallelTrackingEnv:
             "time_outs": np.concatenate([i["time_outs"] for i in infos]),
             "episode_steps": np.concatenate([i["episode_steps"] for i in infos]),
             "errors": errors,
-            "penalties": {
-                k: float(sum(w * i["penalties"][k] for w, i in zip(weights, infos, strict=True)))
-                for k in infos[0]["penalties"]
-            },
+            "penalties": batch_mean("penalties"),
             "fell": np.concatenate([i["fell"] for i in infos]),
         }
         return obs, critic, rewards, dones, info
