@@ -39,7 +39,8 @@ def _qp(arg: str) -> Controller:
     """``qp`` (ProxQP) or ``qp:BACKEND`` with any installed qpsolvers backend (daqp, osqp,
     ...), optionally followed by QPConfig overrides: ``qp:daqp,anchor_time=0.1`` or
     ``qp:mpc_com_weight=300``."""
-    from wbc.controller import QPConfig, QPController, qp_config_overrides
+    from wbc.config import qp_config, qp_config_overrides
+    from wbc.controller import QPController
 
     items = [item for item in arg.split(",") if item]
     backends = [item for item in items if "=" not in item]
@@ -49,7 +50,7 @@ def _qp(arg: str) -> Controller:
         overrides = qp_config_overrides([item for item in items if "=" in item])
     except ValueError as exc:
         raise ControllerSpecError(str(exc)) from exc
-    return QPController(QPConfig(**{"backend": backends[0] if backends else "proxqp", **overrides}))
+    return QPController(qp_config(**{"backend": backends[0] if backends else "proxqp", **overrides}))
 
 
 def _teacher(arg: str) -> Controller:

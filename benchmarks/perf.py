@@ -72,24 +72,25 @@ def measure_qp(
     plan (rows "BACKEND no plan"), timed in the same rounds."""
     from motion.io import load_motion
     from sim.rollout import rollout
-    from wbc.controller import QPConfig, QPController
+    from wbc.config import qp_config
+    from wbc.controller import QPController
 
     motion = load_motion(motion_name)
     motion = motion.slice(0, min(motion.num_frames, int(steps * motion.fps / 50) + 1))
     variants = {b: {"backend": b} for b in backends}
     if without_plan:
         variants.update({f"{b} no plan": {"backend": b, "com_mpc": False} for b in backends})
-    rollout(QPController(QPConfig(backend=backends[0])), motion)
+    rollout(QPController(qp_config(backend=backends[0])), motion)
     parts = {b: {"pinocchio": [], "assemble": [], "solve": []} for b in variants}
     factors = {b: [] for b in variants}
     fell = dict.fromkeys(variants, False)
     for _ in range(repeats):
         for backend, fields in variants.items():
-            controller = QPController(QPConfig(**fields, timing=True))
+            controller = QPController(qp_config(**fields, timing=True))
             start = time.perf_counter()
             traj = rollout(controller, motion)
             wall = time.perf_counter() - start
-            for key, values in controller._timing.items():
+            for key, values in controller.timings.items():
                 parts[backend][key].extend(values)
             factors[backend].append((traj.achieved.num_frames - 1) / traj.achieved.fps / wall)
             fell[backend] |= traj.fell

@@ -33,7 +33,7 @@ INIT_DOF_NOISE = 0.02  # initial joint perturbation of every rollout [rad]
 
 
 def _parse_overrides(items: list[str]) -> dict:
-    from wbc.controller import qp_config_overrides
+    from wbc.config import qp_config_overrides
 
     try:
         return qp_config_overrides(items)
@@ -44,14 +44,14 @@ def _parse_overrides(items: list[str]) -> dict:
 def task_costs(controller) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
     """Each active task's cost ``w |J qdd - a*|^2`` at the solution just applied, and the CoM
     task's horizontal acceleration asked for and the one the QP delivered."""
-    dyn, qdd = controller._dyn_for_targets, controller.last_qdd
+    dyn, qdd = controller.last_dyn, controller.last_qdd
     costs = {}
-    for task in controller.tasks:
+    for task in controller.tasks.all:
         if task.active:
             jac, a_star = task.objective(dyn)
             residual = jac @ qdd - a_star
             costs[task.name] = float(task.weight * residual @ residual)
-    jac, a_star = controller.com_task.objective(dyn)
+    jac, a_star = controller.tasks.com.objective(dyn)
     return costs, a_star[:2], (jac @ qdd)[:2]
 
 
@@ -161,17 +161,18 @@ def _swing_table(motion, config) -> str:
     ``skip_swing_share_zmp``, the peak torque ratio, and whether today's rules skip it."""
     from motion.feasibility import check_feasibility
     from sim.world import World
-    from wbc.controller import QPController, single_support_swings
+    from wbc.controller import QPController
+    from wbc.schedule import single_support_swings
 
     ref = motion.resample(World().control_hz)
     controller = QPController(config)
     controller.reset(ref, World().reset(ref.root_pos[0], ref.root_quat[0], ref.dof_pos[0]))
-    schedule = controller._ref_stance.astype(float)  # the reference's, before any skip
+    schedule = controller.schedule.reference_stance.astype(float)  # the reference's, before any skip
     report = check_feasibility(ref)
     outside = np.nan_to_num(report.zmp_outside_m, nan=0.0)
     torque = report.torque_ratio.max(axis=1)
     every = single_support_swings(schedule)
-    skipped = set(controller.skipped_swings)
+    skipped = set(controller.schedule.skipped_swings)
     cut = config.skip_swing_share_zmp
     lines = [
         f"{motion.name}: {len(every)} single-support swings, {len(skipped)} skipped",
@@ -192,11 +193,12 @@ def _rollout_job(job: tuple[str, dict, int, int | None]) -> tuple[float, float, 
     from motion.metrics import tracking_metrics
     from sim.rollout import rollout
     from sim.world import WorldConfig
-    from wbc.controller import QPConfig, QPController
+    from wbc.config import qp_config
+    from wbc.controller import QPController
 
     motion_arg, overrides, seed, control_hz = job
     traj = rollout(
-        QPController(QPConfig(**overrides)),
+        QPController(qp_config(**overrides)),
         load_motion(motion_arg),
         seed=seed,
         init_dof_noise=INIT_DOF_NOISE,
@@ -209,7 +211,7 @@ def _rollout_job(job: tuple[str, dict, int, int | None]) -> tuple[float, float, 
 def main(argv: list[str] | None = None) -> int:
     from benchmarks.bench import expand_motions
     from motion.io import load_motion
-    from wbc.controller import QPConfig
+    from wbc.config import qp_config
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks.qp_probe", description=__doc__)
     parser.add_argument("motions", nargs="+", help="names, files or folders")
@@ -244,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     base = _parse_overrides(args.set)
     if args.swings:
         for motion_arg in motions:
-            print(_swing_table(load_motion(motion_arg), QPConfig(**base)))
+            print(_swing_table(load_motion(motion_arg), qp_config(**base)))
         return 0
     pool = None
     if args.workers > 1:
@@ -290,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         start, _, stop = args.trace.partition(":")
         _trace(
             load_motion(motions[0]),
-            QPConfig(**base),
+            qp_config(**base),
             int(start),
             int(stop),
             args.trace_seed,

@@ -37,7 +37,7 @@ def qp_stance(motion: RobotMotion) -> np.ndarray:
     world, controller = World(), QPController()
     state = world.reset(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0], np.zeros(3), np.zeros(3))
     controller.reset(motion, state)
-    return controller.schedule.copy()
+    return controller.schedule.stance.copy()
 
 
 def lock_feet(motion: RobotMotion) -> RobotMotion:

@@ -1,17 +1,14 @@
 """``python -m benchmarks.residual_base CKPT MOTION [--seeds N] [--backends B ...]``.
 
 A residual policy trains over the env's QP (daqp backend); ``residual:CKPT`` rebuilds the
-base it recorded (checkpoints without the record: today's defaults, ProxQP, without
-the ZMP-preview plan). This runs the
-same checkpoint over that base with each QP backend in turn and prints ELR and E_mpbpe per
-seed (initial joint noise 0.02 rad), to show how much the base's solver changes the result.
+base it recorded. This runs the same checkpoint over that base with each QP backend in
+turn and prints ELR and E_mpbpe per seed (initial joint noise 0.02 rad), to show how much the base's solver changes the result.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -19,6 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     from motion.metrics import tracking_metrics
     from rl.policy import PolicyController
     from sim.rollout import rollout
+    from wbc.config import qp_config
     from wbc.controller import QPController
 
     parser = argparse.ArgumentParser(prog="python -m benchmarks.residual_base", description=__doc__)
@@ -35,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     for backend in args.backends:
         rows = []
         for seed in range(args.seeds):
-            controller.qp = QPController(replace(base, backend=backend))
+            controller.qp = QPController(qp_config(base, backend=backend))
             traj = rollout(controller, motion, seed=seed, init_dof_noise=0.02)
             error = tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"]
             rows.append(f"ELR {traj.elr:.3f} E_mpbpe {error:.2f} mm")

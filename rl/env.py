@@ -175,10 +175,11 @@ class TrackingEnv:
         if c.residual and c.teacher:
             raise ValueError("a residual env runs its QP as the base; it cannot also label with it")
         if c.residual or c.teacher:
-            from wbc.controller import QPConfig, QPController
+            from wbc.config import qp_config
+            from wbc.controller import QPController
 
             # daqp: the fastest backend here, and a failing solve returns at once (measured)
-            self.qp = [QPController(QPConfig(backend="daqp")) for _ in range(n)]
+            self.qp = [QPController(qp_config(backend="daqp")) for _ in range(n)]
 
     # ------------------------------------------------------------------ reference
     def _precompute_reference(self) -> None:

@@ -61,10 +61,11 @@ class PolicyController:
         self.base_qp = base_qp
         self.qp = None
         if self.residual:
-            from wbc.controller import QPConfig, QPController, qp_config_from_json, qp_config_json
+            from wbc.config import qp_config, qp_config_from_json, qp_config_json
+            from wbc.controller import QPController
 
             if not base_qp and not train_config["residual"]:  # a plain policy run as a residual
-                self.base_qp = qp_config_json(QPConfig(backend="daqp"))  # the base residual runs get
+                self.base_qp = qp_config_json(qp_config(backend="daqp"))  # the base residual runs get
             self.qp = QPController(qp_config_from_json(self.base_qp))
 
     def _actor(self, obs: np.ndarray) -> np.ndarray:
@@ -163,7 +164,8 @@ class OnnxActorController(PolicyController):
         self.base_qp = str(layout.get("base_qp", ""))
         self.qp = None
         if self.residual:
-            from wbc.controller import QPController, qp_config_from_json
+            from wbc.config import qp_config_from_json
+            from wbc.controller import QPController
 
             self.qp = QPController(qp_config_from_json(self.base_qp))
 

@@ -158,7 +158,7 @@ class Runner:
         """The residual's base QP configuration, so evaluation rebuilds the same base."""
         if not self.config.residual:
             return ""
-        from wbc.controller import qp_config_json
+        from wbc.config import qp_config_json
 
         return qp_config_json(self.env.base_qp_config)
 

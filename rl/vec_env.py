@@ -111,9 +111,9 @@ class ParallelTrackingEnv:
 
     @property
     def base_qp_config(self):
-        from wbc.controller import QPConfig
+        from wbc.config import qp_config
 
-        return QPConfig(backend="daqp")  # TrackingEnv's
+        return qp_config(backend="daqp")  # TrackingEnv's
 
     def set_labelling(self, on: bool) -> None:
         """Whether the workers label every new state with the teacher (a QP solve each)."""

@@ -79,12 +79,15 @@ def signed_distance(point: np.ndarray, hull: np.ndarray) -> float:
     return float(np.linalg.norm(point - project(point, hull)))
 
 
-def halfplanes(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def halfplanes(hull: np.ndarray, unit: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
     """``(normals, offsets)`` with ``normals @ p <= offsets`` exactly for points inside the
-    counter-clockwise polygon (outward normals, not normalised); None below 3 vertices."""
+    counter-clockwise polygon (outward normals, of unit length with ``unit``, else of the
+    edge's length); None below 3 vertices."""
     if len(hull) < 3:
         return None
     normals = _outward_normals(hull)
+    if unit:
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     return normals, np.einsum("ij,ij->i", normals, hull)
 
 
@@ -122,6 +125,19 @@ def project_many(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
         inside = (rel[..., 0] * ab[:, 1] - rel[..., 1] * ab[:, 0] <= 0).all(axis=1)
         out[inside] = points[inside]
     return out
+
+
+def world_corners(corners: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Sole corners (K, 3), given in a foot's frame, at that frame's world pose: ``pos``
+    (..., 3) and ``rot`` (..., 3, 3), leading axes (time) allowed; returns (..., K, 3)."""
+    return corners @ np.swapaxes(rot, -1, -2) + np.expand_dims(pos, -2)
+
+
+def support_polygon(corner_sets: list[np.ndarray], margin: float = 0.0) -> np.ndarray:
+    """The support polygon of the feet whose world sole corners are given ((K, 2 or 3)
+    each): the convex hull of their horizontal parts, shrunk by ``margin`` [m]."""
+    hull = convex_hull(np.vstack([corners[:, :2] for corners in corner_sets]))
+    return shrink(hull, margin) if margin else hull
 
 
 def sole_points(robot: RobotModel | None = None, margin: float = 0.0) -> dict[str, np.ndarray]:

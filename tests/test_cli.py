@@ -85,11 +85,12 @@ def test_qp_spec_takes_a_backend_and_config_overrides():
     from benchmarks.controllers import ControllerSpecError, make_controller
 
     qp = make_controller("qp:daqp,anchor_time=0.1,com_mpc=0")
-    assert (qp.config.backend, qp.config.anchor_time) == ("daqp", 0.1) and qp.config.com_mpc is False
-    assert make_controller("qp:com_mpc=on").config.com_mpc is True
+    c = qp.config
+    assert (c.solver.backend, c.balance.anchor_time) == ("daqp", 0.1) and c.plan.com_mpc is False
+    assert make_controller("qp:com_mpc=on").config.plan.com_mpc is True
     with pytest.raises(ControllerSpecError, match="'com_mpc' is a bool"):
         make_controller("qp:com_mpc=ture")
-    assert make_controller("qp:mpc_com_weight=300").config.backend == "proxqp"
+    assert make_controller("qp:mpc_com_weight=300").config.solver.backend == "proxqp"
     with pytest.raises(ControllerSpecError, match="unknown QPConfig field 'no_such_field'"):
         make_controller("qp:no_such_field=1")
     with pytest.raises(ControllerSpecError, match="one backend"):

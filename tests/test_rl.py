@@ -290,27 +290,36 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
 
     from rl.policy import PolicyController, export_policy
     from rl.train import Runner, TrainConfig
-    from wbc.controller import QPConfig, qp_config_from_json, qp_config_json
+    from wbc.config import QPConfig, qp_config, qp_config_from_json, qp_config_json
 
     out = tmp_path / "run"
     Runner(
         TrainConfig(motion="slow_squat", num_envs=1, steps_per_env=4, max_steps=4, residual=True), out
     ).train(progress=False)
     ckpt = torch.load(out / "model.pt", weights_only=True)
-    assert ckpt["base_qp"] == qp_config_json(QPConfig(backend="daqp"))
+    assert ckpt["base_qp"] == qp_config_json(qp_config(backend="daqp"))
     slim = export_policy(out, tmp_path / "slim.pt")
-    assert PolicyController(slim).qp.config == QPConfig(backend="daqp")
+    assert PolicyController(slim).qp.config == qp_config(backend="daqp")
     changed = torch.load(slim, weights_only=True)
-    changed["base_qp"] = qp_config_json(QPConfig(backend="daqp", com_weight=33.0))
+    changed["base_qp"] = qp_config_json(qp_config(backend="daqp", com_weight=33.0))
     torch.save(changed, tmp_path / "changed.pt")
-    assert PolicyController(tmp_path / "changed.pt").qp.config.com_weight == 33.0
+    assert PolicyController(tmp_path / "changed.pt").qp.config.tasks.com_weight == 33.0
     del changed["base_qp"]  # a residual without its base's record cannot be rebuilt
     torch.save(changed, tmp_path / "old.pt")
     with pytest.raises(ValueError, match="base_qp"):
         PolicyController(tmp_path / "old.pt")
+    record = json.loads(qp_config_json(QPConfig()))
+    record["tasks"]["no_such_field"] = 1.0
     with pytest.raises(ValueError, match="no_such_field"):
-        qp_config_from_json(json.dumps({**json.loads(qp_config_json(QPConfig())), "no_such_field": 1.0}))
-    partial = json.loads(qp_config_json(QPConfig(backend="daqp")))
-    del partial["liftoff_capture_point"]  # a record must name every field: no silent defaults
+        qp_config_from_json(json.dumps(record))
+    partial = json.loads(qp_config_json(qp_config(backend="daqp")))
+    del partial["schedule"]["liftoff_capture_point"]  # a record must name every field: no silent defaults
     with pytest.raises(ValueError, match="liftoff_capture_point"):
         qp_config_from_json(json.dumps(partial))
+    flat = {
+        leaf: value
+        for group in json.loads(qp_config_json(QPConfig())).values()
+        for leaf, value in group.items()
+    }
+    with pytest.raises(ValueError, match="flat record"):  # the layout before the groups
+        qp_config_from_json(json.dumps(flat))

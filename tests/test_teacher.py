@@ -25,7 +25,8 @@ def test_label_pd_target_reproduces_the_qp_torque_at_the_labelled_state():
     from motion.io import load_motion
     from robot.config import load_robot_config
     from sim.world import World
-    from wbc.controller import QPConfig, QPController
+    from wbc.config import qp_config
+    from wbc.controller import QPController
 
     cfg = load_robot_config()
     motion = load_motion("front_kick").resample(50)
@@ -34,7 +35,7 @@ def test_label_pd_target_reproduces_the_qp_torque_at_the_labelled_state():
         motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0] + 0.03, motion.root_lin_vel[0],
         motion.root_ang_vel[0], motion.dof_vel[0],
     )  # fmt: skip
-    qp = QPController(QPConfig(backend="daqp"))
+    qp = QPController(qp_config(backend="daqp"))
     qp.reset(motion, state)
     checked = 0
     for k in range(40):

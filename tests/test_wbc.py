@@ -13,7 +13,8 @@ from robot import support
 from sim.command import Command
 from sim.rollout import rollout
 from sim.world import Push, World, WorldConfig
-from wbc.controller import QPConfig, QPController
+from wbc.config import qp_config
+from wbc.controller import QPController
 
 
 def hold(motion, frames: int):
@@ -92,13 +93,13 @@ def test_friction_and_torque_constraints_hold_every_step():
 
     def act(state, t):
         command = original(state, t)
-        steps.append((qp.last_forces.copy(), qp.last_tau.copy(), command.tau.copy()))
+        steps.append((qp.last_forces.copy(), qp.last_tau_unclipped.copy(), command.tau.copy()))
         return command
 
     qp.act = act
     traj = rollout(qp, load_motion("front_kick"))
     assert not traj.fell and qp.stats["fallback_pd"] == 0
-    mu, tol = qp.config.mu, 1e-3
+    mu, tol = qp.config.contacts.mu, 1e-3
     for forces, tau, sent in steps:
         fz = forces[..., 2]
         assert (fz >= -tol).all()
@@ -131,10 +132,10 @@ def test_qp_tracks_builtins_and_beats_pd(name):
 
 
 def test_other_backend_is_selectable(standing):
-    traj = rollout(QPController(QPConfig(backend="daqp")), standing.slice(0, 20))
+    traj = rollout(QPController(qp_config(backend="daqp")), standing.slice(0, 20))
     assert not traj.fell
     with pytest.raises(ValueError, match="not installed"):
-        QPController(QPConfig(backend="no_such_solver"))
+        QPController(qp_config(backend="no_such_solver"))
 
 
 def test_proxqp_solutions_do_not_depend_on_where_the_solver_lives():
@@ -168,8 +169,8 @@ def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
     qp = QPController()
     qp.reset(standing, state)
     qp.act(state, 0.0)
-    problem = qp.problem
-    sizes = (qp.n, qp.n_eq, qp.n_in)
+    problem = qp.qp.problem
+    sizes = (qp.qp.n, qp.qp.n_eq, qp.qp.n_in)
     native = QPSolver(*sizes, "daqp").solve(problem)
     through_qpsolvers = QPSolver(*sizes, "daqp")._solve_qpsolvers(problem)
     proxqp = QPSolver(*sizes, "proxqp").solve(problem)
@@ -177,7 +178,7 @@ def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
     np.testing.assert_allclose(native.x, through_qpsolvers.x, atol=1e-8)
     # the corner forces' split is nearly free (regularised by 1e-5 only): compare the
     # accelerations and the cost with ProxQP, the whole solution with qpsolvers' daqp
-    np.testing.assert_allclose(native.x[: qp.nv], proxqp.x[: qp.nv], atol=1e-3)
+    np.testing.assert_allclose(native.x[: qp.qp.nv], proxqp.x[: qp.qp.nv], atol=1e-3)
 
     def cost(x):
         return 0.5 * x @ problem.H @ x + problem.g @ x
@@ -186,7 +187,7 @@ def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
     # standing, no torque row binds: tighten the torque rows to 80 % of the solution's
     # torques (rows ``C x`` = M qdd - Jc^T f, bounds shifted by nle) so that some must
     tight = replace(problem, l=problem.l.copy(), u=problem.u.copy())
-    torque_rows = slice(qp.n_friction, qp.n_in)
+    torque_rows = slice(qp.qp.n_friction, qp.qp.n_in)
     row_values = problem.C[torque_rows] @ native.x
     tight.u[torque_rows] = np.where(row_values > 1.0, 0.8 * row_values, tight.u[torque_rows])
     tight.l[torque_rows] = np.where(row_values < -1.0, 0.8 * row_values, tight.l[torque_rows])
@@ -203,7 +204,9 @@ def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
     active = np.isclose(tight.C[torque_rows] @ tight_native.x, bound, atol=1e-6)
     assert active.sum() >= 3
     impossible = replace(problem, lb=problem.lb.copy())
-    impossible.lb[qp.nv + 2 :: 3] = qp.config.max_normal_force + 1.0  # above every force's upper bound
+    impossible.lb[qp.qp.nv + 2 :: 3] = (
+        qp.config.contacts.max_normal_force + 1.0
+    )  # above every force's upper bound
     failed = QPSolver(*sizes, "daqp").solve(impossible)
     assert not failed.ok and failed.x is None
 
@@ -211,7 +214,7 @@ def test_daqp_native_route_matches_qpsolvers_and_proxqp(standing):
 def test_failed_qp_falls_back_to_a_safe_command(standing):
     """An impossible QP (no normal force allowed in stance): every step falls back, counts
     it, and still sends finite torques inside the limits."""
-    qp = QPController(QPConfig(max_normal_force=-1.0))
+    qp = QPController(qp_config(max_normal_force=-1.0))
     world = World()
     ref = standing.resample(world.control_hz)
     state = world.reset(ref.root_pos[0], ref.root_quat[0], ref.dof_pos[0])
@@ -232,7 +235,7 @@ def test_proxqp_failure_is_solved_by_the_backup_solver(standing, monkeypatch):
 
     world = World()
     state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0] + 0.03)
-    qp, reference = QPController(), QPController(QPConfig(backend="daqp"))
+    qp, reference = QPController(), QPController(qp_config(backend="daqp"))
     qp.reset(standing, state)
     reference.reset(standing, state)
     monkeypatch.setattr(qp.solver, "solve", lambda problem: QPResult(None, False, "forced failure"))
@@ -248,7 +251,7 @@ def test_joint_limit_bounds_are_dropped_before_friction_and_torque(standing, mon
     make the QP infeasible for ProxQP and daqp alike. The first relaxation drops only
     those bounds: the command still respects the friction pyramids and the torque limits."""
     monkeypatch.setattr(
-        "wbc.controller.cons.joint_acceleration_bounds",
+        "wbc.qp.cons.joint_acceleration_bounds",
         lambda q, *args, **kwargs: (np.full(len(q), 1e3), np.full(len(q), 1e3)),
     )
     world = World()
@@ -260,11 +263,10 @@ def test_joint_limit_bounds_are_dropped_before_friction_and_torque(standing, mon
     assert qp.stats["fallback_relaxed"] == 0 and qp.stats["fallback_pd"] == 0
     forces = qp.last_forces.reshape(-1, 3)
     tangential = np.abs(forces[:, :2]).max(axis=1)
-    assert (tangential <= qp.config.mu * forces[:, 2] + 1e-3).all()
+    assert (tangential <= qp.config.contacts.mu * forces[:, 2] + 1e-3).all()
     assert forces[:, 2].sum() == pytest.approx(qp.robot.mass * 9.81, rel=0.05)
     assert np.isfinite(command.tau).all()
-    unclipped = qp._torque(qp._dyn_for_targets, qp.last_qdd, forces.ravel())
-    assert (np.abs(unclipped) <= qp.effort + 1e-3).all()
+    assert (np.abs(qp.last_tau_unclipped) <= qp.effort + 1e-3).all()
 
 
 def test_support_polygon_projection():
@@ -349,7 +351,7 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
     with today's bounds it stands throughout, with the plan or without."""
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl").resample(50).slice(100, 190)
     assert rollout(QPController(), motion).elr == 1.0
-    without_plan = QPConfig(com_mpc=False)
+    without_plan = qp_config(com_mpc=False)
     traj = rollout(QPController(without_plan), motion)
     assert traj.elr == 1.0
     robot = QPController().robot
@@ -361,7 +363,7 @@ def test_wide_stance_on_the_ankle_roll_stops_stays_up(shared_data, monkeypatch):
 
     assert (margin(motion.dof_pos).min(axis=0) < 0.015).all()
     assert margin(traj.achieved.dof_pos).min() < 0.0
-    monkeypatch.setattr("wbc.controller.cons.joint_acceleration_bounds", _one_step_pullback_bounds)
+    monkeypatch.setattr("wbc.qp.cons.joint_acceleration_bounds", _one_step_pullback_bounds)
     before = rollout(QPController(without_plan), motion)
     assert before.fell and before.elr < 0.5 and before.stats["qp_failures"] > 0
 
@@ -377,7 +379,7 @@ def test_relative_position_task_derivatives_match_finite_differences():
 
     qp = QPController()
     robot, model = qp.robot, qp.robot.model
-    hand, pelvis = robot.frame_id(robot.config.hand_bodies[0]), qp.pelvis
+    hand, pelvis = robot.frame_id(robot.config.hand_bodies[0]), qp.tasks.pelvis
     task = RelativePositionTask(hand, pelvis, "hand")
     rng = np.random.default_rng(0)
     q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
@@ -405,15 +407,15 @@ def test_hand_task_holds_the_hands_without_arm_posture():
     motion = load_motion("horse_stance_punch").slice(0, 150)
     errors = {}
     for weight in (1e-9, 5.0):
-        qp = QPController(QPConfig(hand_weight=weight))
+        qp = QPController(qp_config(hand_weight=weight))
         arms = [i for i, n in enumerate(qp.robot.config.joint_names) if "shoulder" in n or "elbow" in n]
-        qp.posture.joint_weights[arms] = 1e-4
-        task, error = qp.hand_tasks[0], []
+        qp.tasks.posture.joint_weights[arms] = 1e-4
+        task, error = qp.tasks.hand_tasks[0], []
         original = qp.act
 
         def act(state, t, qp=qp, task=task, error=error, original=original):
             command = original(state, t)
-            error.append(np.linalg.norm(task.target.pos - task.terms(qp._dyn_for_targets)[0]))
+            error.append(np.linalg.norm(task.target.pos - task.terms(qp.last_dyn)[0]))
             return command
 
         qp.act = act
@@ -434,17 +436,18 @@ def test_liftoff_waits_for_the_capture_point(standing):
     from wbc.dynamics import state_to_pinocchio
 
     for capture in (True, False):
-        qp = QPController(QPConfig(liftoff_capture_point=capture))
+        qp = QPController(qp_config(liftoff_capture_point=capture))
         dyn = qp.dyn.compute(*state_to_pinocchio(qp.robot, state))
-        polygon = qp._support_polygon(dyn, [0])
+        margin = qp.config.balance.support_margin
+        polygon = qp.feet.support(dyn, [0], margin)
         centre = polygon.mean(axis=0)
         dyn.com = np.array([*centre, dyn.com[2]])
         dyn.com_vel = np.array([0.0, 0.5, 0.0])  # +y: off the left foot's outer edge
-        assert qp._com_over(dyn, [0]) is not capture
+        assert qp.feet.over_support(dyn, [0], margin, capture) is not capture
         outside = support.project(centre + [0.0, -1.0], polygon) + [0.0, -0.01]
         dyn.com = np.array([*outside, dyn.com[2]])
         dyn.com_vel = np.array([0.0, 0.1, 0.0])  # coming in from the inner side (xi 2.7 cm on)
-        assert qp._com_over(dyn, [0]) is capture
+        assert qp.feet.over_support(dyn, [0], margin, capture) is capture
 
 
 def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, standing):
@@ -453,9 +456,9 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
     weight x5 through steps, Horse-stance_pose seeds 6 and 9 finish the whole clip; the
     projection-path QP (no ZMP-preview plan, which this option predates) loses seed 6 at
     frame 161 after its first step (README)."""
-    qp = QPController(QPConfig(stance_leg_hold=True, com_mpc=False))
+    qp = QPController(qp_config(stance_leg_hold=True, com_mpc=False))
     names = qp.robot.config.joint_names
-    for side, chain in zip(("left", "right"), qp._leg_joints, strict=True):
+    for side, chain in zip(("left", "right"), qp.feet.leg_joints, strict=True):
         assert [names[j] for j in chain] == [
             f"{side}_{part}_joint"
             for part in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")
@@ -466,8 +469,8 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
     )
     qp.reset(standing, state)
     qp.act(state, 0.0)
-    legs = np.concatenate(qp._leg_joints)
-    target = qp.posture.target
+    legs = np.concatenate(qp.feet.leg_joints)
+    target = qp.tasks.posture.target
     np.testing.assert_allclose(target.pos[legs], state.dof_pos[legs])
     assert not target.vel[legs].any() and not target.acc[legs].any()
     arms = [i for i, n in enumerate(names) if "shoulder" in n or "elbow" in n]
@@ -475,7 +478,7 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
 
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
     for seed in (6, 9):
-        config = QPConfig(stance_leg_hold=True, stepping_com_scale=5.0, com_mpc=False)
+        config = qp_config(stance_leg_hold=True, stepping_com_scale=5.0, com_mpc=False)
         traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
         assert traj.elr == 1.0, seed
 
@@ -489,29 +492,29 @@ def test_com_centring_moves_the_target_between_the_robots_soles(standing):
     state = world.reset(
         standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0], np.zeros(3), np.zeros(3)
     )
-    config = QPConfig(com_centring=True, com_mpc=False)  # the blend as the projection path uses it
+    config = qp_config(com_centring=True, com_mpc=False)  # the blend as the projection path uses it
     qp = QPController(config)
     qp.reset(standing, state)
     qp.act(state, 0.0)
-    dyn = qp._dyn_for_targets
+    dyn = qp.last_dyn
     soles = [
-        (dyn.frame_position(f) + dyn.frame_rotation(f) @ qp.corners[i].mean(axis=0))[:2]
-        for i, f in enumerate(qp.feet)
+        (dyn.frame_position(f) + dyn.frame_rotation(f) @ qp.feet.corners[i].mean(axis=0))[:2]
+        for i, f in enumerate(qp.feet.frames)
     ]
     qp.ref.com[0, :2] += (0.03, 0.02)  # a reference CoM away from the middle of the soles ...
     qp.ref.com_vel[0, :2] = (0.1, -0.1)  # ... and moving
     middle, reference = np.mean(soles, axis=0), qp.ref.com[0].copy()
-    np.testing.assert_allclose(qp._ref_soles[0], soles, atol=1e-6)  # the robot stands on them
-    standing_left = qp._ref_soles[0, 0].copy()
+    np.testing.assert_allclose(qp.balance.ref_soles[0], soles, atol=1e-6)  # the robot stands on them
+    standing_left = qp.balance.ref_soles[0, 0].copy()
     for slide, blend in ((0.0, 0.0), (0.2, 1.0), (0.105, 0.5)):
-        qp._ref_soles[0, 0] = standing_left + (0.0, slide)  # the reference's left sole slid
-        levels = qp._contact_schedule(state, 0, dyn)
-        qp._set_targets(0, levels)
-        target = qp.com_task.target
+        qp.balance.ref_soles[0, 0] = standing_left + (0.0, slide)  # the reference's left sole slid
+        levels = qp.schedule.levels(state, 0, dyn)
+        qp.tasks.update(0, levels, dyn, qp.balance, qp.schedule.stance, qp.schedule.stepping)
+        target = qp.tasks.com.target
         np.testing.assert_allclose(target.pos[:2], (1 - blend) * reference[:2] + blend * middle, atol=2e-3)
         np.testing.assert_allclose(target.vel[:2], (1 - blend) * np.array([0.1, -0.1]))
         assert target.pos[2] == reference[2]
-        assert qp.com_task.weight == pytest.approx(config.com_weight * (1 + 9 * blend))
+        assert qp.tasks.com.weight == pytest.approx(config.tasks.com_weight * (1 + 9 * blend))
 
 
 def test_com_centring_finishes_hooks_punch(shared_data):
@@ -521,9 +524,9 @@ def test_com_centring_finishes_hooks_punch(shared_data):
     centred between the robot's soles (``com_centring``) it finishes the clip."""
     motion = load_motion(shared_data / "pbhc_motions" / "Hooks_punch.pkl")
     for seed in (0, 1):
-        centred = rollout(QPController(QPConfig(com_centring=True)), motion, seed=seed, init_dof_noise=0.02)
+        centred = rollout(QPController(qp_config(com_centring=True)), motion, seed=seed, init_dof_noise=0.02)
         assert centred.elr == 1.0, seed
-    world_com = rollout(QPController(QPConfig(com_centring=False)), motion, seed=0, init_dof_noise=0.02)
+    world_com = rollout(QPController(qp_config(com_centring=False)), motion, seed=0, init_dof_noise=0.02)
     assert world_com.fell and world_com.elr < 0.6
 
 
@@ -571,15 +574,15 @@ def test_anchoring_keeps_the_reference_balance_about_the_robot_feet(standing):
     for anchor_time in (0.0, 0.1):
         world = World()
         state = world.reset(standing.root_pos[0], standing.root_quat[0], standing.dof_pos[0])
-        qp = QPController(QPConfig(anchor_time=anchor_time))
+        qp = QPController(qp_config(anchor_time=anchor_time))
         qp.reset(shifted, state)
         state = world.step(qp.act(state, 0.0))
-        start = qp._dyn_for_targets.com[:2].copy()
+        start = qp.last_dyn.com[:2].copy()
         for k in range(1, 60):
             state = world.step(qp.act(state, k * world.control_dt))
         assert not world.has_fallen(state)
-        moved.append(qp._dyn_for_targets.com[:2] - start)
-        anchors.append(qp._anchor.copy())
+        moved.append(qp.last_dyn.com[:2] - start)
+        anchors.append(qp.balance.anchor.copy())
     assert moved[0][0] > 0.03
     assert np.linalg.norm(moved[1]) < 0.005
     np.testing.assert_allclose(anchors[1], [-0.08, 0.0], atol=0.002)
@@ -606,7 +609,7 @@ def test_zmp_plan_drives_the_com_through_the_single_leg_kick():
     from motion.metrics import tracking_metrics
 
     qp = QPController()
-    assert qp.config.com_mpc
+    assert qp.config.plan.com_mpc
     traj = rollout(qp, load_motion("front_kick"), seed=0, init_dof_noise=0.02)
     assert not traj.fell and traj.elr == 1.0
     assert tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"] < 10.0
@@ -644,14 +647,17 @@ def test_zmp_plan_supports_hold_only_corners_on_the_floor(standing, monkeypatch)
     state = world.reset(standing.root_pos[0], standing.root_quat[0], dof, np.zeros(3), np.zeros(3))
     qp.reset(standing, state)
     plans = []
-    plan = qp.mpc.plan
-    monkeypatch.setattr(qp.mpc, "plan", lambda *args: plans.append(args[4]) or plan(*args))
+    plan = qp.balance.planner.mpc.plan
+    monkeypatch.setattr(qp.balance.planner.mpc, "plan", lambda *args: plans.append(args[4]) or plan(*args))
     qp.act(state, 0.0)
     normals, offsets = plans[0][0]  # the support of the first interval
-    dyn = qp._dyn_for_targets
-    heights = qp._corner_heights(dyn, 0)
-    corners = qp._corner_positions(dyn, 0)[:, :2]
-    lifted, on_floor = heights >= qp.config.touchdown_height, heights < qp.config.touchdown_height
+    dyn = qp.last_dyn
+    heights = qp.feet.corner_heights(dyn, 0)
+    corners = qp.feet.corner_positions(dyn, 0)[:, :2]
+    lifted, on_floor = (
+        heights >= qp.config.contacts.touchdown_height,
+        heights < qp.config.contacts.touchdown_height,
+    )
     assert lifted.any() and on_floor.any()
     # signed distance of each corner to the support's edges (> 0: outside)
     outside = ((normals @ corners.T - offsets[:, None]) / np.linalg.norm(normals, axis=1)[:, None]).max(
@@ -668,17 +674,19 @@ def test_an_infeasible_reference_step_is_not_taken(shared_data):
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
     skipped = QPController()
     traj = rollout(skipped, motion, seed=10, init_dof_noise=0.02)
-    assert skipped.skipped_swings == [(1, 190, 212)]
-    assert skipped.schedule[190:212, 1].all() and not skipped.schedule[75:95, 1].any()
+    assert skipped.schedule.skipped_swings == [(1, 190, 212)]
+    assert skipped.schedule.stance[190:212, 1].all() and not skipped.schedule.stance[75:95, 1].any()
     assert traj.elr == 1.0
-    every_step = QPConfig(skip_swing_zmp=0.0, skip_swing_share=0.0)
+    every_step = qp_config(skip_swing_zmp=0.0, skip_swing_share=0.0)
     taken = rollout(QPController(every_step), motion, seed=10, init_dof_noise=0.02)
     assert taken.fell and 180 < taken.achieved.num_frames < 260
     kick, front_kick = QPController(), load_motion("front_kick")
     kick.reset(
         front_kick, World().reset(front_kick.root_pos[0], front_kick.root_quat[0], front_kick.dof_pos[0])
     )
-    assert (kick.schedule[:, 1] < 0.5).any() and kick.skipped_swings == []  # its kick is feasible
+    assert (
+        kick.schedule.stance[:, 1] < 0.5
+    ).any() and kick.schedule.skipped_swings == []  # its kick is feasible
 
 
 def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
@@ -686,7 +694,7 @@ def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
     foot and one swing of both feet: a 0.3 m spike (peak rule), 8 cm outside on 40 % of
     the frames (share rule), 8 cm on 20 % and 4 cm throughout (neither), and the
     two-feet flight (never: no foot stands)."""
-    from wbc.controller import infeasible_swings
+    from wbc.schedule import infeasible_swings
 
     schedule = np.ones((120, 2))
     outside = np.full(120, np.nan)  # no stance on some frames: nan
@@ -715,6 +723,6 @@ def test_charleston_kicks_that_cannot_be_performed_are_not_taken(shared_data):
     motion = load_motion(shared_data / "pbhc_motions" / "Charleston_dance.pkl")
     qp = QPController()
     kept_down = rollout(qp, motion, seed=0, init_dof_noise=0.02)
-    assert len(qp.skipped_swings) > 10
-    taken = rollout(QPController(QPConfig(skip_swing_share=0.0)), motion, seed=0, init_dof_noise=0.02)
+    assert len(qp.schedule.skipped_swings) > 10
+    taken = rollout(QPController(qp_config(skip_swing_share=0.0)), motion, seed=0, init_dof_noise=0.02)
     assert taken.achieved.num_frames < 500 < 650 < kept_down.achieved.num_frames

@@ -19,7 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from robot import support
+from wbc.config import PlanConfig
+from wbc.dynamics import DynamicsState
+from wbc.feet import Feet, pendulum_omega
 from wbc.qp import DAQP_INF, DAQP_SOFT
+from wbc.reference import Reference
 
 
 class ZmpPreview:
@@ -123,3 +128,107 @@ class ZmpPreview:
         return np.stack(
             [self._Pc @ np.array([com[a], com_vel[a]]) + self._Gc @ zmp[:, a] for a in range(2)], axis=1
         )
+
+
+class ComPlanner:
+    """The QP's use of the plan (``PlanConfig.com_mpc``): the supports over the horizon are
+    the robot's feet where they stand until the schedule lifts them, and the reference's
+    (anchored) where they land; the reference CoM planned towards is kept
+    ``mpc_ref_margin`` inside each. The CoM task then asks for the plan's first
+    acceleration."""
+
+    def __init__(self, config: PlanConfig, touchdown_height: float, feet: Feet):
+        self.config, self.touchdown_height, self.feet = config, touchdown_height, feet
+        self.mpc = ZmpPreview(
+            max(int(round(config.mpc_horizon / config.mpc_dt)), 1),
+            config.mpc_dt,
+            zmp_weight=config.mpc_zmp_weight,
+            zmp_rate_weight=config.mpc_zmp_rate_weight,
+            capture_weight=config.mpc_capture_weight,
+        )
+
+    def prepare(self, ref: Reference) -> None:
+        """The reference's sole corners (T, feet, corners, 2), once per motion."""
+        self.ref = ref
+        self.ref_corners = np.stack(
+            [
+                (np.einsum("tij,cj->tci", rot, self.feet.corners[i]) + pos[:, None])[..., :2]
+                for i, (pos, rot) in enumerate(ref.frames[f][:2] for f in self.feet.frames)
+            ],
+            axis=1,
+        )
+
+    def reset(self, dt: float, stats: dict) -> None:
+        stride = self.config.mpc_dt / dt  # frame offsets of the plan's interval boundaries
+        self.offsets = np.array([int(round(j * stride)) for j in range(self.mpc.N + 1)])
+        self._hulls: dict[bytes, tuple] = {}
+        self.stats = stats
+
+    def plan(
+        self, k: int, levels: np.ndarray, target, dyn: DynamicsState, stance: np.ndarray, anchor: np.ndarray
+    ) -> bool:
+        """Set the CoM task's horizontal target from the plan; False where it failed."""
+        cfg, mpc, feet = self.config, self.mpc, self.feet
+        last = len(stance) - 1
+        offset = target.pos[:2] - self.ref.com[k, :2]  # the centring's shift, kept over the horizon
+        starts = np.minimum(k + self.offsets[:-1], last)  # each interval's first frame
+        com_ref = self.ref.com[np.minimum(k + self.offsets[1:], last), :2] + offset
+        now, heights = [], []  # the corners the QP can load: on the floor (a rolled foot keeps its edge)
+        for i in range(len(feet)):
+            height = feet.corner_heights(dyn, i)
+            on_floor = height < self.touchdown_height
+            now.append(feet.corner_positions(dyn, i)[on_floor if on_floor.any() else slice(None), :2])
+            heights.append(height.min())
+        down = tuple(i for i in range(len(feet)) if levels[i] > 0.0)
+        # a standing foot stays (where the robot's foot is) until the schedule first lifts it
+        ahead = stance[k : starts[-1] + 1] < 0.5
+        lifts = np.where(ahead.any(axis=0), k + np.argmax(ahead, axis=0), last + 1)
+        scheduled = (stance[starts] >= 0.5).tolist()
+        stays = ((starts[:, None] < lifts) & (levels > 0.0)).tolist()
+        start_list = starts.tolist()
+        plan_sources = [tuple(("now", i) for i in down)]
+        for j in range(1, mpc.N):
+            sources = tuple(
+                ("now", i) if stays[j][i] else ("ref", i, start_list[j])
+                for i in range(len(feet))
+                if scheduled[j][i]
+            )
+            # a flight phase of the reference: the robot stays on its feet
+            plan_sources.append(sources or plan_sources[0])
+        supports: list = [None] * mpc.N
+        for sources in set(plan_sources):  # one hull per distinct support of the plan
+            if not sources:
+                continue
+            steps = [j for j, s in enumerate(plan_sources) if s == sources]
+            corners = [
+                now[src[1]] if src[0] == "now" else self.ref_corners[src[2], src[1]] + anchor
+                for src in sources
+            ]
+            # standing feet barely move between steps: reuse hulls of corners equal to 0.1 mm
+            key = np.round(np.vstack(corners), 4).tobytes()
+            if key not in self._hulls:
+                if len(self._hulls) > 512:
+                    self._hulls.clear()
+                hull = support.support_polygon(corners, cfg.mpc_margin)
+                inner = support.shrink(hull, cfg.mpc_ref_margin) if cfg.mpc_ref_margin > 0 else hull
+                self._hulls[key] = (support.halfplanes(hull), inner, support.halfplanes(inner))
+            planes, inner, inner_planes = self._hulls[key]
+            for j in steps:
+                supports[j] = planes
+            if inner_planes is None:
+                outside = steps
+            else:
+                inside = (inner_planes[0] @ com_ref[steps].T <= inner_planes[1][:, None]).all(axis=0)
+                outside = [j for j, ok in zip(steps, inside, strict=True) if not ok]
+            if outside:
+                com_ref[outside] = support.project_many(com_ref[outside], inner)
+        omega = pendulum_omega(float(dyn.com[2]) - (min(heights[i] for i in down) if down else 0.0))
+        plan = mpc.plan(dyn.com[:2], dyn.com_vel[:2], omega, com_ref, supports)
+        if plan is None:
+            self.stats["mpc_failures"] += 1
+            return False
+        zmp = plan[0]
+        target.pos[:2] = dyn.com[:2]
+        target.vel[:2] = dyn.com_vel[:2]
+        target.acc[:2] = omega**2 * (dyn.com[:2] - zmp)
+        return True

@@ -1,6 +1,7 @@
-"""Assemble the tasks and constraints into one QP and solve it.
+"""Assemble the tasks and constraints into one QP (``WholeBodyQP``) and solve it (``QPSolver``).
 
-``min_x 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub``. The default
+``min_x 1/2 x^T H x + g^T x  s.t.  A x = b,  l <= C x <= u,  lb <= x <= ub`` over
+``x = [qdd (nv), f (feet x 4 corners x 3)]`` (``wbc.constraints`` has the rows). The default
 backend is ProxQP dense, created once and warm-started from the previous solution every
 control step; any qpsolvers backend (daqp, osqp, quadprog, ...) can be named instead.
 daqp is called through its own API (about 1.5x faster than through qpsolvers, with the
@@ -12,6 +13,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from robot.model import RobotModel
+from wbc import constraints as cons
+from wbc.config import QPConfig
+from wbc.dynamics import DynamicsState
+from wbc.feet import Feet
+from wbc.tasks import Task
 
 INF = 1e20
 DAQP_INF = 1e30  # daqp's infinity
@@ -170,3 +178,125 @@ class QPSolver:
         ok = x is not None and np.all(np.isfinite(x))
         self._last = x if ok else None
         return QPResult(x if ok else None, bool(ok), "solved" if ok else "failed")
+
+
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as the equivalent slice: numpy then takes views, not copies."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
+class WholeBodyQP:
+    """The QP of one control step, written into arrays allocated once: the tasks' least
+    squares in H and g, the floating-base dynamics and the standing feet's contact rows in
+    A x = b, the friction pyramids (constant) and torque limits in C, joint-acceleration
+    and corner-force bounds in lb, ub."""
+
+    def __init__(self, robot: RobotModel, feet: Feet, config: QPConfig):
+        self.robot, self.feet, self.config = robot, feet, config
+        self.nv = robot.model.nv
+        self.num_dof = robot.config.num_dof
+        self.jv, self.jq = as_slice(robot.idx_v), as_slice(robot.idx_q)
+        self.nf = len(feet) * cons.CORNERS_PER_FOOT * 3
+        self.n = self.nv + self.nf
+        self.n_eq = 6 + 6 * len(feet)
+        self.n_friction = len(feet) * cons.CORNERS_PER_FOOT * 4
+        self.n_in = self.n_friction + self.num_dof
+        self.problem = QPProblem.zeros(self.n, self.n_eq, self.n_in)
+        pyramid = cons.friction_pyramid(config.contacts.mu)
+        for corner in range(self.nf // 3):  # constant friction block: 4 rows per corner force
+            self.problem.C[4 * corner : 4 * corner + 4, self.nv + 3 * corner : self.nv + 3 * corner + 3] = (
+                pyramid
+            )
+        diag_f = np.arange(self.nv, self.n)
+        self.problem.H[diag_f, diag_f] = config.solver.force_regularisation
+        tangential = diag_f[(diag_f - self.nv) % 3 != 2]
+        self.problem.H[tangential, tangential] += config.solver.tangential_force_weight
+        self._H_qq = self.problem.H[: self.nv, : self.nv]  # views the assembly writes into
+        self._H_qq_diagonal = self.problem.H.reshape(-1)[:: self.n + 1][: self.nv]
+        self._g_q = self.problem.g[: self.nv]
+        self.contact_jacobian = np.zeros((self.nf, self.nv))  # of every corner; zero for a swing foot
+        self.effort = robot.config.effort_limit
+
+    def assemble(
+        self, dyn: DynamicsState, tasks: list[Task], levels: np.ndarray, dt: float, relaxation: str = ""
+    ) -> QPProblem:
+        """The QP at ``dyn`` with force bounds ``levels`` per foot; ``relaxation``
+        "no_joint_limits" drops the joint-limit acceleration bounds, "relaxed" also the
+        torque limits and friction pyramids."""
+        p, nv, feet = self.problem, self.nv, self.feet
+        solver, contacts = self.config.solver, self.config.contacts
+        relaxed = relaxation == "relaxed"
+        rows, targets = [], []
+        for task in tasks:
+            if task.active:
+                jac, a_star = task.objective(dyn)
+                w = np.sqrt(task.weight)
+                rows.append(w * jac)
+                targets.append(w * a_star)
+        jac_all, a_all = np.vstack(rows), np.concatenate(targets)
+        np.matmul(jac_all.T, jac_all, out=self._H_qq)
+        self._H_qq_diagonal += solver.qdd_regularisation
+        np.matmul(jac_all.T, -a_all, out=self._g_q)
+
+        mass, nle = dyn.mass_matrix, dyn.nle
+        p.A[:, :] = 0.0
+        p.b[:] = 0.0
+        p.A[:6, :nv] = mass[:6]
+        p.b[:6] = -nle[:6]
+        jc_all = self.contact_jacobian
+        jc_all[:] = 0.0
+        corner_active = np.zeros((len(feet), cons.CORNERS_PER_FOOT), dtype=bool)
+        per_foot = cons.CORNERS_PER_FOOT * 3
+        for i, frame_id in enumerate(feet.frames):
+            if levels[i] <= 0.0:
+                continue
+            # a tilted stance foot (heel or toe roll) carries load only on corners near the floor
+            on_floor = feet.corner_heights(dyn, i) < contacts.touchdown_height
+            corner_active[i] = on_floor if on_floor.any() else True
+            jc_all[i * per_foot : (i + 1) * per_foot] = cons.contact_jacobian(dyn, frame_id, feet.corners[i])
+            rows_i = slice(6 + 6 * i, 12 + 6 * i)
+            p.A[rows_i, :nv] = dyn.frame_jacobian(frame_id)
+            p.b[rows_i] = -dyn.frame_drift(frame_id) - contacts.contact_kd * dyn.frame_velocity(frame_id)
+        p.A[:6, nv:] = -jc_all[:, :6].T
+
+        # bounds: joint accelerations from position/velocity limits; corner forces
+        idx_v = self.jv
+        cfg = self.robot.config
+        lb, ub = cons.joint_acceleration_bounds(
+            dyn.q[self.jq],
+            dyn.v[idx_v],
+            cfg.dof_lower,
+            cfg.dof_upper,
+            cfg.velocity_limit,
+            dt,
+            horizon=solver.limit_horizon,
+        )
+        if relaxation:
+            lb, ub = -INF, INF
+        p.lb[idx_v], p.ub[idx_v] = lb, ub
+        active = corner_active.ravel()
+        fz_max = np.repeat(levels, cons.CORNERS_PER_FOOT) * contacts.max_normal_force
+        force_lb = p.lb[nv:].reshape(-1, 3)
+        force_ub = p.ub[nv:].reshape(-1, 3)
+        force_lb[:, :2] = np.where(active[:, None], -INF, 0.0)
+        force_ub[:, :2] = np.where(active[:, None], INF, 0.0)
+        force_lb[:, 2] = 0.0
+        force_ub[:, 2] = np.where(active, fz_max, 0.0)
+        # friction pyramid rows are constant (set once); a zero force satisfies them trivially
+        p.u[: self.n_friction] = INF if relaxed else 0.0
+        # torque rows: tau = M[j] qdd + h[j] - Jc[:, j]^T f
+        t_rows = slice(self.n_friction, self.n_friction + self.num_dof)
+        p.C[t_rows, :nv] = mass[idx_v]
+        p.C[t_rows, nv:] = -jc_all[:, idx_v].T
+        p.l[t_rows] = -INF if relaxed else -self.effort - nle[idx_v]
+        p.u[t_rows] = INF if relaxed else self.effort - nle[idx_v]
+        return p
+
+    def torque(self, dyn: DynamicsState, qdd: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        """The joint torques (unclipped) that realise ``qdd`` with corner ``forces`` at the
+        last assembled contact set."""
+        idx_v = self.jv
+        return dyn.mass_matrix[idx_v] @ qdd + dyn.nle[idx_v] - self.contact_jacobian[:, idx_v].T @ forces

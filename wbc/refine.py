@@ -20,13 +20,14 @@ from motion.format import MotionValidationError, RobotMotion
 from motion.io import load_motion
 from motion.metrics import tracking_metrics
 from sim.rollout import rollout
-from wbc.controller import QPConfig, QPController
+from wbc.config import QPConfig, qp_config
+from wbc.controller import QPController
 
 
 def refine(motion: RobotMotion, config: QPConfig | None = None, source: str = "") -> tuple[RobotMotion, dict]:
     """``config`` defaults to the QP without the ZMP-preview CoM plan: its motion is
     smoother, and PD replays it closer than the original (README, Results)."""
-    controller = QPController(config or QPConfig(com_mpc=False))
+    controller = QPController(config or qp_config(com_mpc=False))
     traj = rollout(controller, motion, progress=True)
     metrics = tracking_metrics(traj.achieved, traj.reference)
     report = {
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     except (MotionValidationError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = QPConfig(backend=args.backend, com_mpc=args.zmp_plan)
+    config = qp_config(backend=args.backend, com_mpc=args.zmp_plan)
     refined, report = refine(motion, config, source=args.motion)
     refined.save(args.out)
     m = report["metrics"]

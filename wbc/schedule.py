@@ -1,0 +1,148 @@
+"""The QP's contact schedule: which feet carry force, and how much, at each control step.
+
+From the reference: the motion's contact mask where the reference foot really stands
+(slow and low), with the single-support swings no robot can perform as retargeted held
+down. Against the measured state: a scheduled foot is constrained only once it has
+landed, its force bound ramps up and down over ``transition_time``, and a lift-off waits
+(up to ``max_liftoff_delay``) until the capture point is over the feet that stay.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from motion.contact import stance_mask
+from motion.format import RobotMotion
+from robot.model import RobotModel
+from sim.command import State
+from wbc.config import ContactConfig, ScheduleConfig
+from wbc.dynamics import DynamicsState
+from wbc.feet import Feet
+from wbc.reference import Reference
+
+
+def single_support_swings(schedule: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(foot, start, end)`` of each swing inside the clip (not touching its ends) on one
+    foot while the others stand throughout (``schedule`` (T, feet), 1: stance)."""
+    feet = schedule.shape[1]
+    found = []
+    for foot in range(feet):
+        others = [j for j in range(feet) if j != foot]
+        swing = np.concatenate([[False], schedule[:, foot] < 0.5, [False]])
+        edges = np.flatnonzero(np.diff(swing.astype(int)))
+        for start, end in zip(edges[::2], edges[1::2], strict=True):
+            inside_clip = start > 0 and end < len(schedule)
+            if inside_clip and bool((schedule[start:end, others] >= 0.5).all()):
+                found.append((foot, int(start), int(end)))
+    return found
+
+
+def infeasible_swings(
+    schedule: np.ndarray, zmp_outside: np.ndarray, peak: float, share: float = 0.0, share_zmp: float = 0.05
+) -> list[tuple[int, int, int]]:
+    """The ``single_support_swings`` whose ZMP distance outside the support
+    (``zmp_outside`` (T,), nan: none) exceeds ``peak`` [m] on some frame, or exceeds
+    ``share_zmp`` on at least ``share`` of its frames (``peak`` / ``share`` <= 0: that
+    test is off)."""
+    outside = np.nan_to_num(np.asarray(zmp_outside, dtype=float), nan=0.0)
+    found = []
+    for foot, start, end in single_support_swings(schedule):
+        far = peak > 0.0 and outside[start:end].max() > peak
+        often = share > 0.0 and (outside[start:end] > share_zmp).mean() >= share
+        if far or often:
+            found.append((foot, start, end))
+    return found
+
+
+class ContactSchedule:
+    def __init__(self, config: ScheduleConfig, contacts: ContactConfig, feet: Feet, support_margin: float):
+        self.config, self.contacts, self.feet = config, contacts, feet
+        self.support_margin = support_margin
+
+    def plan(self, motion: RobotMotion, ref: Reference, robot: RobotModel) -> None:
+        """The stance per frame and foot for ``motion`` (``stance`` (T, feet), 1.0: down),
+        ``reference_stance`` before the skips, and the ``skipped_swings``."""
+        self.stance = self._reference_stance(motion, ref)
+        self.reference_stance = self.stance >= 0.5
+        self.skipped_swings = self._infeasible_swings(motion, robot)
+        for foot, start, end in self.skipped_swings:
+            self.stance[start:end, foot] = 1.0
+
+    def _reference_stance(self, motion: RobotMotion, ref: Reference) -> np.ndarray:
+        """The motion's mask, where the reference foot really stands. Retargeted human clips
+        mark steps and shuffles as contact (PBHC's masks hold 0.5 for uncertain frames), so
+        a foot is scheduled only where the mask is not 0 and the reference foot is slow and
+        low (``motion.contact.stance_mask``)."""
+        cfg = self.config
+        if not cfg.kinematic_schedule:
+            return (motion.contact_mask >= 0.5).astype(float)
+        feet = np.stack([ref.frames[f][0] for f in self.feet.frames], axis=1)
+        sole = -self.feet.corners[0][0, 2]
+        kinematic = stance_mask(feet, sole, motion.fps, cfg.stance_max_speed, cfg.stance_max_height)
+        return ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
+
+    def _infeasible_swings(self, motion: RobotMotion, robot: RobotModel) -> list[tuple[int, int, int]]:
+        """``infeasible_swings`` on the reference's own ZMP (``motion.feasibility``)."""
+        cfg = self.config
+        if cfg.skip_swing_zmp <= 0.0 and cfg.skip_swing_share <= 0.0:
+            return []
+        from motion.feasibility import check_feasibility
+
+        outside = check_feasibility(motion, robot).zmp_outside_m
+        return infeasible_swings(
+            self.stance, outside, cfg.skip_swing_zmp, cfg.skip_swing_share, cfg.skip_swing_share_zmp
+        )
+
+    def reset(self, start_frame: int, dt: float, stats: dict) -> None:
+        self.dt, self.stats = dt, stats
+        self.level = np.array(
+            [1.0 if self.stance[start_frame, k] >= 0.5 else 0.0 for k in range(len(self.feet))]
+        )
+        self.ramp_frames = max(int(round(self.contacts.transition_time / dt)), 1)
+        self._liftoff_wait = np.zeros(len(self.feet), dtype=int)
+        self.stepping = False  # a foot swings or its lift-off waits
+
+    def levels(self, state: State, k: int, dyn: DynamicsState) -> np.ndarray:
+        """Per foot force-bound level in [0, 1] at control step ``k``."""
+        mask = self.stance
+        last = len(mask) - 1
+        k = min(k, last)
+        levels = np.zeros(len(self.feet))
+        waited = False
+        for i in range(len(self.feet)):
+            scheduled = mask[k, i] >= 0.5
+            delayed = False
+            if not scheduled and self.level[i] > 0.0:
+                others = [j for j in range(len(self.feet)) if j != i and self.level[j] > 0.0]
+                waiting = self._liftoff_wait[i] * self.dt < self.config.max_liftoff_delay
+                if (
+                    others
+                    and waiting
+                    and not self.feet.over_support(
+                        dyn, others, self.support_margin, self.config.liftoff_capture_point
+                    )
+                ):
+                    delayed = True
+                    self._liftoff_wait[i] += 1
+                    waited = True
+                    self.stats["liftoff_delay_steps"] += 1
+            if not (scheduled or delayed):
+                self.level[i] = 0.0
+                continue
+            if scheduled:
+                self._liftoff_wait[i] = 0
+            landed = (
+                state.foot_contact[i]
+                or self.feet.corner_heights(dyn, i).min() < self.contacts.touchdown_height
+            )
+            if not landed and self.level[i] == 0.0:
+                continue  # scheduled but still in the air: keep swinging towards the ground
+            self.level[i] = min(1.0, self.level[i] + 1.0 / self.ramp_frames)
+            if delayed:
+                levels[i] = self.level[i]
+                continue
+            ahead = mask[k : min(k + self.ramp_frames, last) + 1, i] < 0.5
+            until_liftoff = int(np.argmax(ahead)) if ahead.any() else self.ramp_frames
+            levels[i] = min(self.level[i], max(until_liftoff, 1) / self.ramp_frames)
+        self.stepping = waited or bool((levels <= 0.0).any())
+        return levels
