@@ -126,12 +126,12 @@ def _trace(
             soles, sole_z = [], []
             for body in feet:
                 b = world.model.body(body).id
-                points = corners[body] @ d.xmat[b].reshape(3, 3).T + d.xpos[b]
+                points = support.world_corners(corners[body], d.xpos[b], d.xmat[b].reshape(3, 3))
                 soles.append(points[:, :2])
                 sole_z.append(1000 * points[:, 2].min())
             ref_z = [1000 * (ref_feet[k, j, 2] + corners[body][:, 2].min()) for j, body in enumerate(feet)]
             levels = controller.last_levels
-            both = support.convex_hull(np.vstack(soles))
+            both = support.support_polygon(soles)
             mujoco.mj_comPos(world.model, d)
             com = d.subtree_com[1][:2]  # body 1: the pelvis, root of the whole robot
             foot_err = [

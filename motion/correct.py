@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from motion.format import RobotMotion
-from robot import rotations
+from robot import rotations, support
 from robot.model import RobotModel, default_robot
 from robot.support import sole_points
 
@@ -34,8 +34,7 @@ def lowest_sole_height(motion: RobotMotion, robot: RobotModel | None = None) -> 
     pos, rot = robot.body_poses(motion.root_pos, motion.root_quat, motion.dof_pos, robot.config.feet_bodies)
     heights = np.empty((motion.num_frames, len(robot.config.feet_bodies)))
     for k, body in enumerate(robot.config.feet_bodies):
-        world = np.einsum("tij,cj->tci", rot[:, k], corners[body]) + pos[:, k, None]
-        heights[:, k] = world[..., 2].min(axis=1)
+        heights[:, k] = support.world_corners(corners[body], pos[:, k], rot[:, k])[..., 2].min(axis=1)
     return heights
 
 

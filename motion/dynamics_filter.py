@@ -62,22 +62,13 @@ def support_halfplanes(
     corners = sole_points(robot)
     feet = robot.config.feet_bodies
     pos, rot = robot.body_poses(motion.root_pos, motion.root_quat, motion.dof_pos, feet)
+    soles = [support.world_corners(corners[f], pos[:, k], rot[:, k]) for k, f in enumerate(feet)]  # (T, 4, 3)
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
     for t in range(motion.num_frames):
-        pts = [
-            (rot[t, k] @ corners[f].T).T[:, :2] + pos[t, k, :2] for k, f in enumerate(feet) if stance[t, k]
-        ]
-        if not pts:
-            out.append(None)
-            continue
-        hull = support.shrink(support.convex_hull(np.vstack(pts)), margin)
-        if len(hull) < 3:
-            out.append(None)
-            continue
-        edges = np.roll(hull, -1, axis=0) - hull
-        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        out.append((normals, np.einsum("ij,ij->i", normals, hull)))
+        standing = [soles[k][t] for k in range(len(feet)) if stance[t, k]]
+        out.append(
+            support.halfplanes(support.support_polygon(standing, margin), unit=True) if standing else None
+        )
     return out
 
 

@@ -79,13 +79,15 @@ def check_feasibility(
                 com[0] - (com[2] * force[0] + ldot[1]) / force[2],
                 com[1] + (ldot[0] - com[2] * force[1]) / force[2],
             ]
-            points = []
-            for k in stance:
-                pose = data.oMf[feet[k]]
-                points.append(
-                    (corners[robot.config.feet_bodies[k]] @ pose.rotation.T + pose.translation)[:, :2]
+            soles = [
+                support.world_corners(
+                    corners[robot.config.feet_bodies[k]],
+                    data.oMf[feet[k]].translation,
+                    data.oMf[feet[k]].rotation,
                 )
-            outside[t] = support.signed_distance(zmp[t], support.convex_hull(np.vstack(points)))
+                for k in stance
+            ]
+            outside[t] = support.signed_distance(zmp[t], support.support_polygon(soles))
             jac = np.vstack(
                 [
                     pin.getFrameJacobian(model, data, feet[k], pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)

@@ -130,7 +130,9 @@ def project_many(points: np.ndarray, hull: np.ndarray) -> np.ndarray:
 def world_corners(corners: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Sole corners (K, 3), given in a foot's frame, at that frame's world pose: ``pos``
     (..., 3) and ``rot`` (..., 3, 3), leading axes (time) allowed; returns (..., K, 3)."""
-    return corners @ np.swapaxes(rot, -1, -2) + np.expand_dims(pos, -2)
+    if rot.ndim == 2:
+        return corners @ rot.T + pos
+    return np.einsum("...ij,cj->...ci", rot, corners) + pos[..., None, :]
 
 
 def support_polygon(corner_sets: list[np.ndarray], margin: float = 0.0) -> np.ndarray:

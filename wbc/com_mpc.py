@@ -152,7 +152,7 @@ class ComPlanner:
         self.ref = ref
         self.ref_corners = np.stack(
             [
-                (np.einsum("tij,cj->tci", rot, self.feet.corners[i]) + pos[:, None])[..., :2]
+                support.world_corners(self.feet.corners[i], pos, rot)[..., :2]
                 for i, (pos, rot) in enumerate(ref.frames[f][:2] for f in self.feet.frames)
             ],
             axis=1,
