@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return track_main(rest)
     if command == "train":
-        from rl.train import main as train_main
+        from rl.__main__ import train_main
 
         return train_main(rest)
     if command == "rl":

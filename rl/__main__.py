@@ -2,9 +2,119 @@
 and ``python -m rl export-onnx RUN --out FILE.onnx`` (FILE.json gets the observation layout)."""
 
 import argparse
+import os
 import sys
+from dataclasses import replace
+from pathlib import Path
 
-from rl.train import main as train_main
+import torch
+
+from rl import rewards as R
+from rl.env import ACTOR_OBS
+from rl.train import Runner, TrainConfig
+from robot.config_flags import ConfigFlags
+
+
+def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
+    """``kungfubot train``'s flags as a ``TrainConfig`` (and the parsed arguments); every
+    default is ``TrainConfig``'s."""
+    parser = argparse.ArgumentParser(
+        prog="kungfubot train",
+        description="Train a tracking policy in MuJoCo with PBHC's PPO: from scratch, as a residual over "
+        "the QP (--residual), or from the QP as a teacher (--teacher qp: DAgger, then PPO).",
+    )
+    parser.add_argument("motion")
+    flags = ConfigFlags(parser, TrainConfig())
+    flags.add("--residual", "residual", help="learn a residual on top of the QP controller")
+    flags.add("--envs", "num_envs")
+    flags.add("--steps-per-env", "steps_per_env", help="transitions per env per PPO update")
+    flags.add("--minutes", "minutes")
+    flags.add("--steps", "max_steps")
+    parser.add_argument("--out", type=Path, default=Path("runs/train"))
+    parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
+    flags.add("--dr", "dr", help="domain randomisation (resampled at every episode start)")
+    flags.add("--pushes", "pushes", help="with --dr: random pushes of 0.1 m/s every 5-10 s")
+    flags.add(
+        "--body-frame",
+        "body_pos_frame",
+        choices=R.BODY_POS_FRAMES,
+        help="frame of the body-position rewards: PBHC's world frame, or relative to the root (as E_mpbpe)",
+    )
+    flags.add(
+        "--teacher",
+        "teacher",
+        choices=["qp"],
+        help="DAgger from the QP controller first (--teacher-minutes), then PBHC's PPO from the clone",
+    )
+    parser.add_argument(
+        "--actor-obs",
+        choices=ACTOR_OBS,
+        help="actor observation: PBHC's proprioception + phase, or with the reference added "
+        "(default: reference with --teacher, pbhc otherwise)",
+    )
+    flags.add("--teacher-minutes", "teacher_config.minutes", help="wall time of DAgger")
+    flags.add("--teacher-samples", "teacher_config.max_samples", help="or a label budget for DAgger")
+    flags.add(
+        "--mix-samples",
+        "teacher_config.mix_samples",
+        help="labels over which the teacher's share falls 1 -> 0",
+    )
+    flags.add(
+        "--min-share",
+        "teacher_config.min_share",
+        help="the teacher's share of DAgger's actions after --mix-samples",
+    )
+    flags.add("--critic-warmup", "teacher_config.critic_warmup", help="critic-only PPO iterations")
+    flags.add("--ppo-std", "teacher_config.ppo_std", help="action std when PPO takes over")
+    flags.add(
+        "--bc-coef",
+        "teacher_config.bc_coef",
+        help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "
+        "to PPO's actor loss (kickstarting; 0: plain PPO)",
+    )
+    flags.add("--explore-std", "teacher_config.explore_std", help="noise on DAgger's executed actions (DART)")
+    flags.add("--eval-every", "eval_every", help="iterations between evaluations (0: none)")
+    flags.add("--workers", "workers", help="env worker processes (the QP labels run in them too)")
+    flags.add("--seed", "seed")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="torch threads (default: 1, one training per core; with --workers, every core: the "
+        "update runs while the workers wait)",
+    )
+    args = parser.parse_args(argv)
+    if args.minutes is None and args.steps is None:
+        parser.error("give --minutes or --steps")
+    if args.teacher and args.residual:
+        parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
+    config = replace(
+        flags.build(args),
+        motion=args.motion,
+        actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
+        ppo=replace(TrainConfig().ppo, zero_action_init=args.residual),  # a residual starts as the QP itself
+    )
+    return config, args
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    """``kungfubot train``."""
+    config, args = parse_command_line(argv)
+    torch.set_num_threads(args.threads or (1 if args.workers <= 1 else os.cpu_count() or 1))
+    out = args.resume or args.out
+    runner = Runner(config, out)
+    if args.resume:
+        runner.load(args.resume / "model.pt")
+        print(f"resumed {args.resume}: iteration {runner.iteration}, {runner.total_steps} steps")
+    with (out / "command.txt").open("a") as f:  # every command that contributed to this run
+        f.write("kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n")
+    try:
+        path = runner.train()
+    finally:
+        runner.close()
+    print(
+        f"wrote {path} ({runner.total_steps} steps, {runner.iteration} iterations), curve {out / 'progress.csv'}"
+    )
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,14 +11,11 @@ step count, iteration, optimiser state and sigma carry on.
 
 from __future__ import annotations
 
-import argparse
 import copy
 import csv
 import dataclasses
 import json
-import os
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,7 +26,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from rl import rewards as R
-from rl.env import ACTOR_OBS, EnvConfig, TrackingEnv
+from rl.env import EnvConfig, TrackingEnv
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
@@ -430,126 +427,3 @@ class Runner:
         log.close()
         board.close()
         return self.save()
-
-
-def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
-    """``kungfubot train``'s flags as a ``TrainConfig`` (and the parsed arguments)."""
-    parser = argparse.ArgumentParser(prog="kungfubot train", description=__doc__.split("\n\n")[0])
-    parser.add_argument("motion")
-    parser.add_argument(
-        "--residual", action="store_true", help="learn a residual on top of the QP controller"
-    )
-    parser.add_argument("--envs", type=int, default=8)
-    parser.add_argument("--steps-per-env", type=int, default=96, help="transitions per env per PPO update")
-    parser.add_argument("--minutes", type=float)
-    parser.add_argument("--steps", type=int)
-    parser.add_argument("--out", type=Path, default=Path("runs/train"))
-    parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
-    parser.add_argument(
-        "--dr", action="store_true", help="domain randomisation (resampled at every episode start)"
-    )
-    parser.add_argument(
-        "--pushes", action="store_true", help="with --dr: random pushes of 0.1 m/s every 5-10 s"
-    )
-    parser.add_argument(
-        "--body-frame",
-        choices=R.BODY_POS_FRAMES,
-        default="world",
-        help="frame of the body-position rewards: PBHC's world frame, or relative to the root (as E_mpbpe)",
-    )
-    parser.add_argument(
-        "--teacher",
-        choices=["qp"],
-        help="DAgger from the QP controller first (--teacher-minutes), then PBHC's PPO from the clone",
-    )
-    parser.add_argument(
-        "--actor-obs",
-        choices=ACTOR_OBS,
-        help="actor observation: PBHC's proprioception + phase, or with the reference added "
-        "(default: reference with --teacher, pbhc otherwise)",
-    )
-    tc = TeacherConfig()
-    parser.add_argument("--teacher-minutes", type=float, default=tc.minutes, help="wall time of DAgger")
-    parser.add_argument("--teacher-samples", type=int, help="or a label budget for DAgger")
-    parser.add_argument(
-        "--mix-samples",
-        type=int,
-        default=tc.mix_samples,
-        help="labels over which the teacher's share falls 1 -> 0",
-    )
-    parser.add_argument(
-        "--min-share",
-        type=float,
-        default=tc.min_share,
-        help="the teacher's share of DAgger's actions after --mix-samples",
-    )
-    parser.add_argument(
-        "--critic-warmup", type=int, default=tc.critic_warmup, help="critic-only PPO iterations"
-    )
-    parser.add_argument("--ppo-std", type=float, default=tc.ppo_std, help="action std when PPO takes over")
-    parser.add_argument(
-        "--bc-coef",
-        type=float,
-        default=tc.bc_coef,
-        help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "
-        "to PPO's actor loss (kickstarting; 0: plain PPO)",
-    )
-    parser.add_argument(
-        "--explore-std", type=float, default=tc.explore_std, help="noise on DAgger's executed actions (DART)"
-    )
-    parser.add_argument("--eval-every", type=int, default=0, help="iterations between evaluations (0: none)")
-    parser.add_argument(
-        "--workers", type=int, default=1, help="env worker processes (the QP labels run in them too)"
-    )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--threads",
-        type=int,
-        help="torch threads (default: 1, one training per core; with --workers, every core: the "
-        "update runs while the workers wait)",
-    )
-    args = parser.parse_args(argv)
-    if args.minutes is None and args.steps is None:
-        parser.error("give --minutes or --steps")
-    config = TrainConfig(
-        motion=args.motion, num_envs=args.envs, max_steps=args.steps, minutes=args.minutes,
-        steps_per_env=args.steps_per_env,
-        residual=args.residual, dr=args.dr, pushes=args.pushes, seed=args.seed,
-        body_pos_frame=args.body_frame,
-        actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
-        teacher=args.teacher or "", eval_every=args.eval_every, workers=args.workers,
-        ppo=PPOConfig(zero_action_init=args.residual),  # a residual starts as the QP itself
-        teacher_config=TeacherConfig(
-            minutes=args.teacher_minutes, max_samples=args.teacher_samples, mix_samples=args.mix_samples,
-            min_share=args.min_share,
-            critic_warmup=args.critic_warmup, ppo_std=args.ppo_std, explore_std=args.explore_std,
-            bc_coef=args.bc_coef,
-        ),
-    )  # fmt: skip
-    if args.teacher and args.residual:
-        parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
-    return config, args
-
-
-def main(argv: list[str] | None = None) -> int:
-    config, args = parse_command_line(argv)
-    torch.set_num_threads(args.threads or (1 if args.workers <= 1 else os.cpu_count() or 1))
-    out = args.resume or args.out
-    runner = Runner(config, out)
-    if args.resume:
-        runner.load(args.resume / "model.pt")
-        print(f"resumed {args.resume}: iteration {runner.iteration}, {runner.total_steps} steps")
-    with (out / "command.txt").open("a") as f:  # every command that contributed to this run
-        f.write("kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n")
-    try:
-        path = runner.train()
-    finally:
-        runner.close()
-    print(
-        f"wrote {path} ({runner.total_steps} steps, {runner.iteration} iterations), curve {out / 'progress.csv'}"
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -107,3 +107,11 @@ class RobotModel:
 def default_robot() -> RobotModel:
     """A shared RobotModel for callers that only read from it (FK, names, limits)."""
     return RobotModel()
+
+
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as the equivalent slice: numpy then takes views, not copies."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index

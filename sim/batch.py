@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.command import Command, State
-from sim.world import World, floor_contacts_from_sensors
+from sim.spec import floor_contacts_from_sensors
+from sim.world import World
 
 
 @dataclass

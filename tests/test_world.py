@@ -126,7 +126,7 @@ def test_set_physical_matches_a_compiled_randomised_model():
     """Resampling in place (per episode) must give the model the spec compiler would build;
     a body scaled in mass is scaled in inertia too (same shape, same density change)."""
     from sim.randomization import DomainRandomization
-    from sim.world import build_spec
+    from sim.spec import build_spec
 
     config = load_robot_config()
     sampled = DomainRandomization().sample(np.random.default_rng(4), 3.0)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.model import RobotModel
+from robot.model import RobotModel, as_slice
 from wbc import constraints as cons
 from wbc.config import QPConfig
 from wbc.dynamics import DynamicsState
@@ -178,14 +178,6 @@ class QPSolver:
         ok = x is not None and np.all(np.isfinite(x))
         self._last = x if ok else None
         return QPResult(x if ok else None, bool(ok), "solved" if ok else "failed")
-
-
-def as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """A contiguous index array as the equivalent slice: numpy then takes views, not copies."""
-    index = np.asarray(index)
-    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
-        return slice(int(index[0]), int(index[0]) + len(index))
-    return index
 
 
 class WholeBodyQP:
