@@ -21,7 +21,7 @@ from sim.command import Command
 from sim.world import World
 
 
-def _standing(world: World) -> None:
+def standing_pose(world: World) -> None:
     cfg = world.config
     world.reset(np.array([0.0, 0.0, 0.79]), np.array([1.0, 0, 0, 0]), cfg.default_dof_pos)
 
@@ -33,14 +33,14 @@ def measure(control_steps: int = 2000, repeats: int = 5) -> dict[str, float]:
     physics_steps = control_steps * world.substeps
     bare, ours = [], []
     for _ in range(repeats):
-        _standing(world)
+        standing_pose(world)
         world.data.ctrl[:] = 0.0
         start = time.perf_counter()
         for _ in range(physics_steps):
             mujoco.mj_step(world.model, world.data)
         bare.append((time.perf_counter() - start) / physics_steps)
 
-        _standing(world)
+        standing_pose(world)
         start = time.perf_counter()
         for _ in range(control_steps):
             world.step(command)
@@ -221,133 +221,9 @@ def measure_env(
     return out
 
 
-def measure_train(
-    num_envs: int = 8,
-    steps_per_env: int = 96,
-    iterations: int = 6,
-    warmup: int = 2,
-    motion_name: str = "slow_squat",
-    threads: int = 1,
-    teacher: bool = False,
-    workers: int = 1,
-) -> dict:
-    """One ``kungfubot train`` iteration split into its parts, microseconds per sample:
-    physics (the worlds' ``mj_step``), env (the env's Python), inference (networks and
-    buffers while collecting), teacher (QP labels, with ``teacher``), update (PPO, or the
-    DAgger regression) and the rest (GAE, logging); and samples/s against raw physics on
-    the same thread (bare ``mj_step``s of the same worlds). PBHC mode at Table 8 network
-    sizes unless ``teacher``. The first ``warmup`` iterations are not counted."""
-    import tempfile
-
-    import torch
-
-    from rl import train as T
-
-    torch.set_num_threads(threads)
-    config = T.TrainConfig(
-        motion=motion_name, num_envs=num_envs, steps_per_env=steps_per_env, save_every=10**9,
-        teacher="qp" if teacher else "", workers=workers,
-        teacher_config=T.TeacherConfig(minutes=1e9),
-    )  # fmt: skip
-    with tempfile.TemporaryDirectory() as tmp:
-        runner = T.Runner(config, Path(tmp))
-        try:
-            return _time_runner(runner, config, iterations, warmup, teacher, num_envs, steps_per_env)
-        finally:
-            runner.close()
-
-
-def _raw_physics(num_envs: int, count: int = 200) -> float:
-    """Bare ``mj_step``s of ``num_envs`` fresh worlds under a PD hold [control steps/s]."""
-    from robot.config import load_robot_config
-
-    cfg = load_robot_config()
-    worlds = [World() for _ in range(num_envs)]
-    hold = Command.position(cfg.default_dof_pos, cfg.kp, cfg.kd)
-    for world in worlds:
-        _standing(world)
-        world.apply(hold)
-    start = time.perf_counter()
-    for _ in range(count):
-        for world in worlds:
-            mujoco.mj_step(world.model, world.data, world.substeps)
-    return num_envs * count / (time.perf_counter() - start)
-
-
-def _time_runner(runner, config, iterations, warmup, teacher, num_envs, steps_per_env) -> dict:
-    from rl import train as T
-
-    obs, critic = runner.env.reset()
-    parts = dict.fromkeys(T.TIMING_PARTS, 0.0)
-    wall = 0.0
-    for it in range(warmup + iterations):
-        runner.timing = dict.fromkeys(T.TIMING_PARTS, 0.0)
-        start = time.perf_counter()
-        if teacher:
-            obs, critic, *_ = runner.collect_dagger(obs, critic)
-            t1 = time.perf_counter()
-            T.clone_step(runner.model, runner.clone_optimizer, runner.dagger, runner.rng,
-                         config.teacher_config, runner.learner)  # fmt: skip
-        else:
-            obs, critic, batch, *_ = runner.collect(obs, critic)
-            t1 = time.perf_counter()
-            runner.ppo.update(batch)
-        runner.timing["update"] = time.perf_counter() - t1
-        if it >= warmup:
-            wall += time.perf_counter() - start
-            for key in parts:
-                parts[key] += runner.timing[key]
-    raw = _raw_physics(num_envs)
-    samples = num_envs * steps_per_env * iterations
-    out = {f"{k}_us": 1e6 * v / samples for k, v in parts.items()}
-    out["other_us"] = 1e6 * (wall - sum(parts.values())) / samples
-    out["total_us"] = 1e6 * wall / samples
-    out["samples_per_s"] = samples / wall
-    out["raw_physics_steps_per_s"] = raw
-    out["ratio_to_raw_physics"] = out["samples_per_s"] / raw
-    return out
-
-
-# Runs in a subprocess on another source tree (an old commit's worktree): only what every
-# version of the runner had (Runner, env.reset, collect, ppo.update).
-_BASELINE_SCRIPT = """
-import sys, tempfile, time
-from pathlib import Path
-import torch
-from rl.train import Runner, TrainConfig
-torch.set_num_threads(int(sys.argv[3]))
-n, steps = int(sys.argv[1]), int(sys.argv[2])
-with tempfile.TemporaryDirectory() as tmp:
-    runner = Runner(TrainConfig(motion="slow_squat", num_envs=n, steps_per_env=steps, save_every=10**9), Path(tmp))
-    obs, critic = runner.env.reset()
-    wall = 0.0
-    for it in range(8):
-        start = time.perf_counter()
-        obs, critic, batch, *_ = runner.collect(obs, critic)
-        runner.ppo.update(batch)
-        if it >= 2:
-            wall += time.perf_counter() - start
-print(n * steps * 6 / wall)
-"""
-
-
-def measure_baseline_tree(
-    tree: str | Path, num_envs: int = 8, steps_per_env: int = 96, threads: int = 1
-) -> float:
-    """Training samples/s of the source tree ``tree`` (PBHC mode, slow_squat), in a subprocess
-    whose imports resolve to that tree."""
-    import os
-    import subprocess
-
-    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
-    out = subprocess.run(
-        [sys.executable, "-c", _BASELINE_SCRIPT, str(num_envs), str(steps_per_env), str(threads)],
-        env=env, cwd=str(tree), capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return float(out.stdout.strip().splitlines()[-1])
-
-
 def main(argv: list[str] | None = None) -> int:
+    from benchmarks.perf_train import measure_baseline_tree, measure_train
+
     parser = argparse.ArgumentParser(prog="kungfubot perf", description=__doc__)
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timing")
     parser.add_argument("--repeats", type=int, default=5)
