@@ -54,8 +54,6 @@ class PipelineConfig:
     # ZMP dynamics filter after the correction (motion.dynamics_filter), margin in metres
     zmp_filter: bool = False
     zmp_margin: float = 0.02
-    lock_feet: bool = False  # hold stance feet still in the IK; off: on the human library it cut foot slide
-    # little (0.6 -> 0.4 mm/frame) and made the QP fall on two more clips (measured 2026-12-12)
 
 
 def role_positions(human: HumanMotion, skeleton: str) -> dict[str, np.ndarray]:
@@ -110,7 +108,7 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
         joints,
         config.fps,
         name=human.name,
-        stance=human_stance if (config.lock_feet or config.hard_foot_lock) else None,
+        stance=human_stance if config.hard_foot_lock else None,
     )
     report["retarget"] = {
         "scale": result.scale,

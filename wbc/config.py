@@ -102,9 +102,6 @@ class TaskConfig:
     pelvis_weight: float = 10.0
     torso_weight: float = 5.0
     orientation_kp: float = 150.0
-    # >0: damp the centroidal angular momentum towards zero (fights the reference's own)
-    angular_momentum_weight: float = 0.0
-    angular_momentum_kd: float = 10.0
     hand_weight: float = 0.0  # >0: track the hands' position relative to the pelvis
     hand_kp: float = 100.0
     swing_weight: float = 20.0

@@ -57,9 +57,7 @@ class QPController:
         self.feet = Feet(self.robot, c.contacts.sole_margin)
         self.qp = WholeBodyQP(self.robot, self.feet, c)
         self.tasks = TrackingTasks(self.robot, self.feet, c.tasks, self.qp.jv, self.qp.jq)
-        self.dyn = DynamicsState(
-            self.robot, with_centroidal=c.tasks.angular_momentum_weight > 0, frames=tuple(self.tasks.frames)
-        )
+        self.dyn = DynamicsState(self.robot, frames=tuple(self.tasks.frames))
         self.schedule = ContactSchedule(c.schedule, c.contacts, self.feet, c.balance.support_margin)
         self.balance = Balance(c, self.feet)
         qp = self.qp

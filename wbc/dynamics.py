@@ -48,9 +48,8 @@ class DynamicsState:
     microseconds of Python binding overhead.
     """
 
-    def __init__(self, robot: RobotModel, with_centroidal: bool = False, frames: tuple[int, ...] = ()):
+    def __init__(self, robot: RobotModel, frames: tuple[int, ...] = ()):
         self.robot = robot
-        self.with_centroidal = with_centroidal
         self.model = robot.model
         self.data = robot.model.createData()
         nv = robot.model.nv
@@ -81,14 +80,8 @@ class DynamicsState:
         self.com = data.com[0].copy()
         self.com_vel = data.vcom[0].copy()
         self.com_jacobian = data.Jcom.copy()
-        if self.with_centroidal:
-            pin.computeCentroidalMapTimeVariation(model, data, q, v)
-            self.centroidal_map = data.Ag.copy()  # (6, nv): [linear; angular] momentum
-            self.centroidal_drift = data.dAg @ v
-            self.com_drift = self.centroidal_drift[:3] / self.mass  # d(m c)/dt at zero qdd
-        else:
-            pin.centerOfMass(model, data, q, v, self._zero)  # also forward kinematics at qdd = 0
-            self.com_drift = data.acom[0].copy()
+        pin.centerOfMass(model, data, q, v, self._zero)  # also forward kinematics at qdd = 0
+        self.com_drift = data.acom[0].copy()
         pin.updateFramePlacements(model, data)
         for cache in (self._jacobians, self._positions, self._rotations, self._velocities, self._drifts):
             cache.clear()

@@ -13,7 +13,6 @@ from wbc.dynamics import DynamicsState
 from wbc.feet import Feet
 from wbc.reference import Reference
 from wbc.tasks import (
-    AngularMomentumTask,
     ComTask,
     FramePoseTask,
     OrientationTask,
@@ -50,8 +49,6 @@ class TrackingTasks:
             *self.swing,
             *self.hand_tasks,
         ]
-        if c.angular_momentum_weight > 0:
-            self.all.append(AngularMomentumTask(c.angular_momentum_weight, c.angular_momentum_kd))
 
     @property
     def frames(self) -> list[int]:

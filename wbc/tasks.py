@@ -175,22 +175,3 @@ class ComTask(Task):
         t = self.target
         a_star = t.acc + self.kp * (t.pos - dyn.com) + self.kd * (t.vel - dyn.com_vel) - dyn.com_drift
         return dyn.com_jacobian[self.axes], a_star[self.axes]
-
-
-class AngularMomentumTask(Task):
-    """Centroidal angular momentum ``L`` (3 rows): ``dL/dt = A_g,ang qdd + dA_g,ang v``
-    driven towards ``dL_ref + kd (L_ref - L)``. Damps the whole-body spin that a swinging
-    limb builds up, which the CoM task alone does not see."""
-
-    name = "angular_momentum"
-
-    def __init__(self, weight=1.0, kd=10.0):
-        super().__init__(weight, kp=0.0, kd=kd)
-
-    def objective(self, dyn):
-        t = self.target
-        momentum = dyn.centroidal_map[3:] @ dyn.v
-        l_ref = np.zeros(3) if t.vel is None else t.vel
-        dl_ref = np.zeros(3) if t.acc is None else t.acc
-        a_star = dl_ref + self.kd * (l_ref - momentum) - dyn.centroidal_drift[3:]
-        return dyn.centroidal_map[3:], a_star
