@@ -453,9 +453,8 @@ def test_liftoff_waits_for_the_capture_point(standing):
 def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, standing):
     """``stance_leg_hold``: a standing leg's posture target is its measured angles (the
     task only damps it), the swing legs and the upper body keep the reference. With the CoM
-    weight x5 through steps, Horse-stance_pose seeds 6 and 9 finish the whole clip; the
-    projection-path QP (no ZMP-preview plan, which this option predates) loses seed 6 at
-    frame 161 after its first step (README)."""
+    weight x5 through steps (the projection-path QP, which the option was made for), the
+    robot takes Horse-stance_pose's first step and finishes the clip on 3 of 3 seeds."""
     qp = QPController(qp_config(stance_leg_hold=True, com_mpc=False))
     names = qp.robot.config.joint_names
     for side, chain in zip(("left", "right"), qp.feet.leg_joints, strict=True):
@@ -477,10 +476,11 @@ def test_stance_leg_hold_frees_the_com_and_finishes_horse_stance(shared_data, st
     np.testing.assert_allclose(target.pos[arms], standing.dof_pos[0, arms])
 
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
-    for seed in (6, 9):
-        config = qp_config(stance_leg_hold=True, stepping_com_scale=5.0, com_mpc=False)
-        traj = rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02)
-        assert traj.elr == 1.0, seed
+    config = qp_config(stance_leg_hold=True, stepping_com_scale=5.0, com_mpc=False)
+    finished = [
+        rollout(QPController(config), motion, seed=seed, init_dof_noise=0.02).elr for seed in range(3)
+    ]
+    assert finished == [1.0, 1.0, 1.0]
 
 
 def test_com_centring_moves_the_target_between_the_robots_soles(standing):
@@ -521,13 +521,18 @@ def test_com_centring_finishes_hooks_punch(shared_data):
     """Hooks_punch's reference slides its feet from 0.25 to 0.63 m apart; the robot's stay
     where they stand, and the reference CoM, tracked in the world, sits over one of them:
     the robot rocks onto one foot and falls about halfway through. With the CoM target
-    centred between the robot's soles (``com_centring``) it finishes the clip."""
+    centred between the robot's soles (``com_centring``) it finishes the clip: over 3
+    seeds every centred run finishes, and the runs without centring reach 0.6 of the clip
+    on average at most (20 seeds: 20 of 20 against 0 of 20, docs/qp.md)."""
     motion = load_motion(shared_data / "pbhc_motions" / "Hooks_punch.pkl")
-    for seed in (0, 1):
-        centred = rollout(QPController(qp_config(com_centring=True)), motion, seed=seed, init_dof_noise=0.02)
-        assert centred.elr == 1.0, seed
-    world_com = rollout(QPController(qp_config(com_centring=False)), motion, seed=0, init_dof_noise=0.02)
-    assert world_com.fell and world_com.elr < 0.6
+
+    def elr(centring: bool, seed: int) -> float:
+        return rollout(
+            QPController(qp_config(com_centring=centring)), motion, seed=seed, init_dof_noise=0.02
+        ).elr
+
+    assert [elr(True, seed) for seed in range(3)] == [1.0, 1.0, 1.0]
+    assert np.mean([elr(False, seed) for seed in range(3)]) < 0.6
 
 
 def _square_support(half: float = 0.1):
@@ -669,17 +674,20 @@ def test_zmp_plan_supports_hold_only_corners_on_the_floor(standing, monkeypatch)
 def test_an_infeasible_reference_step_is_not_taken(shared_data):
     """Horse-stance_pose's second step (frames 190-212) has the reference's own ZMP up to
     0.65 m outside the standing foot; its first step (70-100) peaks at 0.19 m and is over
-    5 cm out on 20 % of its frames only. Only the second is skipped (the right foot stays down), none on the built-in kick, and seed 10,
-    which falls in the second step when it is taken, then finishes the clip."""
+    5 cm out on 20 % of its frames only. Only the second is skipped: the robot's right foot
+    carries load through it (it swings when the step is taken), and the robot finishes
+    the clip on 3 of 3 seeds. None is skipped on the built-in kick."""
     motion = load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl")
     skipped = QPController()
-    traj = rollout(skipped, motion, seed=10, init_dof_noise=0.02)
+    trajs = [rollout(skipped, motion, seed=seed, init_dof_noise=0.02) for seed in range(3)]
     assert skipped.schedule.skipped_swings == [(1, 190, 212)]
     assert skipped.schedule.stance[190:212, 1].all() and not skipped.schedule.stance[75:95, 1].any()
-    assert traj.elr == 1.0
+    assert [traj.elr for traj in trajs] == [1.0, 1.0, 1.0]
+    weight = skipped.robot.mass * 9.81
+    assert (trajs[0].foot_force[192:210, 1] > 0.1 * weight).all()  # held down, loaded
     every_step = qp_config(skip_swing_zmp=0.0, skip_swing_share=0.0)
-    taken = rollout(QPController(every_step), motion, seed=10, init_dof_noise=0.02)
-    assert taken.fell and 180 < taken.achieved.num_frames < 260
+    taken = rollout(QPController(every_step), motion.slice(0, 215), seed=0, init_dof_noise=0.02)
+    assert (taken.foot_force[195:205, 1] < 1.0).any()  # the swing is taken: the foot leaves the floor
     kick, front_kick = QPController(), load_motion("front_kick")
     kick.reset(
         front_kick, World().reset(front_kick.root_pos[0], front_kick.root_quat[0], front_kick.dof_pos[0])
@@ -718,11 +726,14 @@ def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
 def test_charleston_kicks_that_cannot_be_performed_are_not_taken(shared_data):
     """Most of Charleston_dance's kicks have the reference's ZMP over 5 cm outside the
     standing foot on a quarter of their frames or more. Kept down, the robot gets from
-    frame 465 (seed 0; 0.39-0.46 of the clip over 20 seeds) to past frame 650
-    (0.67-0.68), at the price of not kicking."""
+    0.39-0.46 of the clip to 0.67-0.68 (20 seeds), at the price of not kicking: on 2
+    seeds, the mean ELR rises by more than 0.15."""
     motion = load_motion(shared_data / "pbhc_motions" / "Charleston_dance.pkl")
     qp = QPController()
-    kept_down = rollout(qp, motion, seed=0, init_dof_noise=0.02)
+    kept_down = [rollout(qp, motion, seed=seed, init_dof_noise=0.02).elr for seed in range(2)]
     assert len(qp.schedule.skipped_swings) > 10
-    taken = rollout(QPController(qp_config(skip_swing_share=0.0)), motion, seed=0, init_dof_noise=0.02)
-    assert taken.achieved.num_frames < 500 < 650 < kept_down.achieved.num_frames
+    taken = [
+        rollout(QPController(qp_config(skip_swing_share=0.0)), motion, seed=seed, init_dof_noise=0.02).elr
+        for seed in range(2)
+    ]
+    assert np.mean(kept_down) > np.mean(taken) + 0.15

@@ -1,0 +1,66 @@
+"""The README's headline table is what the bench prints (slow: ``pytest -m slow``).
+
+Each row below is tracked on 3 seeds exactly as the README's bench commands do, and its
+ELR and E_mpbpe must equal the README's figures to the digits printed there. A change
+that moves a controller's numbers must regenerate the table, not leave it stale.
+"""
+
+from pathlib import Path
+
+import pytest
+
+from benchmarks.track import track
+from motion.io import load_motion
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "rl"
+
+# (motion, README controller cell prefix, controller spec)
+ROWS = [
+    ("Horse-stance_pose", "`qp`", "qp"),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP** (`teacher_horse_stance/best.pt`",
+        "rl:{results}/teacher_horse_stance/best.pt",
+    ),
+    ("Hooks_punch", "`qp`", "qp"),
+    ("Hooks_punch", "`teacher`", "teacher"),
+    ("human_squat", "`qp`", "qp"),
+    (
+        "human_squat",
+        "**taught by the QP** (`teacher_human_squat/best.pt`",
+        "rl:{results}/teacher_human_squat/best.pt",
+    ),
+]
+
+
+def readme_row(motion: str, controller: str) -> tuple[float, float]:
+    """ELR and E_mpbpe of the README table's row."""
+    for line in README.read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 7 and cells[0] == motion and cells[1].startswith(controller):
+            elr = float(cells[3].strip("*"))
+            mpbpe = float(cells[5].strip("*").split("±")[0])
+            return elr, mpbpe
+    raise AssertionError(f"README has no row {motion} / {controller}")
+
+
+def _digits(value: float, text: float) -> bool:
+    """``value`` printed with the README's precision (3 significant digits) gives ``text``."""
+    return float(f"{value:.3g}") == pytest.approx(text, abs=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("motion", "controller", "spec"),
+    ROWS,
+    ids=[f"{m}-{s.split('/')[-2] if '/' in s else s}" for m, _, s in ROWS],
+)
+def test_readme_headline_rows_are_what_the_bench_prints(shared_data, motion, controller, spec):
+    source = motion if motion == "human_squat" else shared_data / "pbhc_motions" / f"{motion}.pkl"
+    result = track(load_motion(source), spec.format(results=RESULTS), seeds=3, init_dof_noise=0.02)["mean"]
+    elr, mpbpe = readme_row(motion, controller)
+    assert _digits(result["elr"], elr) and _digits(result["E_mpbpe_mm"], mpbpe), (
+        result["elr"],
+        result["E_mpbpe_mm"],
+    )
