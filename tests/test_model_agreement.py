@@ -76,3 +76,32 @@ def test_mass_matrix_agrees_including_armature(models):
     mass_mj_in_pin = mass_mj_in_pin[np.ix_(order, order)]
     pin_order = np.r_[np.arange(6), robot.idx_v]
     np.testing.assert_allclose(mass_mj_in_pin, mass_pin[np.ix_(pin_order, pin_order)], atol=1e-9)
+
+
+def test_casadi_dynamics_equal_pinocchio_on_random_states():
+    """The casadi RNEA (``robot.casadi_model``, for the trajectory optimisation) is
+    Pinocchio's: joint torques and base wrench of random states with random velocities and
+    accelerations agree to 1e-9, and so do a foot's and a hand's world placements."""
+    import pinocchio as pin
+
+    from robot.casadi_model import CasadiModel
+    from robot.model import default_robot
+
+    robot = default_robot()
+    model, data = robot.model, robot.model.createData()
+    dynamics = CasadiModel(robot)
+    rng = np.random.default_rng(0)
+    bodies = [robot.config.feet_bodies[0], robot.config.hand_bodies[1]]
+    poses = {b: dynamics.frame_pose(b) for b in bodies}
+    for _ in range(5):
+        q = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
+        v, a = rng.normal(size=model.nv), rng.normal(size=model.nv)
+        expected = pin.rnea(model, data, q, v, a)
+        assert np.abs(expected).max() > 10.0  # a state that exercises every term
+        np.testing.assert_allclose(np.array(dynamics.rnea(q, v, a)).ravel(), expected, atol=1e-9)
+        pin.framesForwardKinematics(model, data, q)
+        for body, pose in poses.items():
+            pos, rot = pose(q)
+            placement = data.oMf[robot.frame_id(body)]
+            np.testing.assert_allclose(np.array(pos).ravel(), placement.translation, atol=1e-12)
+            np.testing.assert_allclose(np.array(rot), placement.rotation, atol=1e-12)
