@@ -159,10 +159,9 @@ def _swing_table(motion, config) -> str:
     """Per single-support swing of the QP's schedule (before any skip): frames, foot, the
     reference ZMP's peak distance outside the standing foot and the share of frames over
     ``skip_swing_share_zmp``, the peak torque ratio, and whether today's rules skip it."""
-    from motion.feasibility import check_feasibility
+    from motion.feasibility import check_feasibility, single_support_swings
     from sim.world import World
     from wbc.controller import QPController
-    from wbc.schedule import single_support_swings
 
     ref = motion.resample(World().control_hz)
     controller = QPController(config)

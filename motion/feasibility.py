@@ -138,3 +138,36 @@ def feasibility_windows(
             }
         )
     return rows
+
+
+def single_support_swings(schedule: np.ndarray) -> list[tuple[int, int, int]]:
+    """``(foot, start, end)`` of each swing inside the clip (not touching its ends) on one
+    foot while the others stand throughout (``schedule`` (T, feet), 1: stance)."""
+    feet = schedule.shape[1]
+    found = []
+    for foot in range(feet):
+        others = [j for j in range(feet) if j != foot]
+        swing = np.concatenate([[False], schedule[:, foot] < 0.5, [False]])
+        edges = np.flatnonzero(np.diff(swing.astype(int)))
+        for start, end in zip(edges[::2], edges[1::2], strict=True):
+            inside_clip = start > 0 and end < len(schedule)
+            if inside_clip and bool((schedule[start:end, others] >= 0.5).all()):
+                found.append((foot, int(start), int(end)))
+    return found
+
+
+def infeasible_swings(
+    schedule: np.ndarray, zmp_outside: np.ndarray, peak: float, share: float = 0.0, share_zmp: float = 0.05
+) -> list[tuple[int, int, int]]:
+    """The ``single_support_swings`` whose ZMP distance outside the support
+    (``zmp_outside`` (T,), nan: none) exceeds ``peak`` [m] on some frame, or exceeds
+    ``share_zmp`` on at least ``share`` of its frames (``peak`` / ``share`` <= 0: that
+    test is off)."""
+    outside = np.nan_to_num(np.asarray(zmp_outside, dtype=float), nan=0.0)
+    found = []
+    for foot, start, end in single_support_swings(schedule):
+        far = peak > 0.0 and outside[start:end].max() > peak
+        often = share > 0.0 and (outside[start:end] > share_zmp).mean() >= share
+        if far or often:
+            found.append((foot, start, end))
+    return found

@@ -68,6 +68,25 @@ class CasadiModel:
         q, v, a = ca.SX.sym("q", self.nq), ca.SX.sym("v", self.nv), ca.SX.sym("a", self.nv)
         self.rnea = ca.Function("rnea", [q, v, a], [self._rnea(q, v, a)], ["q", "v", "a"], ["tau"])
 
+    def contact_rnea(self, bodies: list[str], points: list[np.ndarray]) -> ca.Function:
+        """``(q, v, a, f) -> tau``: the generalized forces that realise ``a`` with world-frame
+        forces ``f`` (3 per point, stacked) acting at ``points[i]`` ((K, 3), given in the
+        frame of ``bodies[i]``): ``rnea(q, v, a) - J^T f``. The root's six rows are the
+        wrench no actuator supplies (zero for a physically consistent motion)."""
+        model = self.robot.model
+        contacts = []  # (joint, points in the joint's frame, slice of f)
+        offset = 0
+        for body, pts in zip(bodies, points, strict=True):
+            frame = model.frames[self.robot.frame_id(body)]
+            in_joint = np.asarray(pts) @ frame.placement.rotation.T + frame.placement.translation
+            contacts.append((int(frame.parentJoint), in_joint, offset))
+            offset += 3 * len(pts)
+        q, v, a = ca.SX.sym("q", self.nq), ca.SX.sym("v", self.nv), ca.SX.sym("a", self.nv)
+        f = ca.SX.sym("f", offset)
+        return ca.Function(
+            "contact_rnea", [q, v, a, f], [self._rnea(q, v, a, (contacts, f))], ["q", "v", "a", "f"], ["tau"]
+        )
+
     def _joint_transform(self, j: int, q):
         """(R, p) of joint j's frame in its parent's: placement times the joint's motion."""
         rot0, pos0 = self.placements[j]
@@ -96,8 +115,9 @@ class CasadiModel:
         pos = pos_j + ca.mtimes(rot_j, ca.DM(frame.placement.translation))
         return ca.Function(f"pose_{name}", [q], [pos, rot], ["q"], ["pos", "rot"])
 
-    def _rnea(self, q, v, a):
+    def _rnea(self, q, v, a, contacts=None):
         n = len(self.parents)
+        world = self.placements_of_joints(q) if contacts else None
         vel, acc, force, transforms = [None] * n, [None] * n, [None] * n, [None] * n
         vel[0] = (ca.DM.zeros(3), ca.DM.zeros(3))
         acc[0] = (ca.DM(-self.gravity), ca.DM.zeros(3))  # gravity as an upward base acceleration
@@ -132,6 +152,13 @@ class CasadiModel:
             f_lin = mass * (alin - ca.cross(c, aang))
             f_ang = ca.mtimes(ca.DM(inertia), aang) + ca.cross(c, f_lin)
             force[j] = [f_lin + ca.cross(ang, h_lin), f_ang + ca.cross(ang, h_ang) + ca.cross(lin, h_lin)]
+        if contacts:
+            for joint, points, offset in contacts[0]:
+                rot_world = world[joint][0]
+                for i, point in enumerate(points):
+                    local = ca.mtimes(rot_world.T, contacts[1][offset + 3 * i : offset + 3 * i + 3])
+                    force[joint][0] = force[joint][0] - local
+                    force[joint][1] = force[joint][1] - ca.cross(ca.DM(point), local)
         tau = [None] * self.nv
         for j in range(n - 1, 0, -1):
             f_lin, f_ang = force[j]

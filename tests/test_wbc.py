@@ -702,7 +702,7 @@ def test_swings_skipped_by_peak_and_by_share_of_frames_outside():
     foot and one swing of both feet: a 0.3 m spike (peak rule), 8 cm outside on 40 % of
     the frames (share rule), 8 cm on 20 % and 4 cm throughout (neither), and the
     two-feet flight (never: no foot stands)."""
-    from wbc.schedule import infeasible_swings
+    from motion.feasibility import infeasible_swings
 
     schedule = np.ones((120, 2))
     outside = np.full(120, np.nan)  # no stance on some frames: nan

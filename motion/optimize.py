@@ -1,0 +1,416 @@
+"""Physics-consistent references: the dynamically feasible G1 motion nearest to a clip.
+
+``kungfubot motion optimize SRC --out OUT.npz [--report R.json] [--window S]``. A
+whole-body trajectory optimisation over the clip (50 Hz), solved by IPOPT (through
+casadi, exact derivatives by its AD) in overlapping windows, each warm-started from the
+reference and continuing from the previous window's last two frames:
+
+* variables per frame: the configuration (root position, quaternion, 23 joints) and the
+  world-frame forces at the sole corners of each foot scheduled down; velocities and
+  accelerations are the configuration's central differences (direct transcription: one
+  configuration per frame, so contact and limit constraints act on the frames that are
+  written, and there is no separate velocity state to keep consistent);
+* constraints at every interior frame: the full-body dynamics with the root's six rows
+  unactuated (``robot.casadi_model``: Pinocchio's model, armature included), joint
+  torques within ``torque_margin`` of the effort limits, friction pyramids and unilateral
+  normal forces, joint position and velocity limits; a standing foot flat on the floor
+  and still (one planar pose per stance interval), a swinging sole above the floor;
+* cost: the 24 metric bodies' world positions against the reference (what E_g-mpbpe and
+  E_mpbpe measure), the joint angles' distance to the reference, accelerations and forces.
+
+The schedule is the reference's contact mask where the reference foot really stands (the
+QP's stance test). A window that does not converge is solved again with its
+single-support swings whose reference ZMP leaves the stance foot held down (reported as
+re-timed); a window that still does not converge is reported and the clip marked
+infeasible, never written as feasible.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+
+from motion.contact import stance_mask
+from motion.format import RobotMotion
+from robot import rotations, support
+from robot.casadi_model import CasadiModel, quaternion_matrix
+from robot.model import RobotModel, default_robot
+
+CORNERS = 4
+
+
+@dataclass
+class OptimizeConfig:
+    fps: float = 50.0
+    window: float = 2.0  # [s]
+    overlap: float = 0.5  # [s] of each window re-solved by the next
+    body_weight: float = 1.0  # per metric body, on its squared position error [1/m^2]
+    joint_weight: float = 1e-3  # on the squared joint-angle distance to the reference [1/rad^2]
+    acceleration_weight: float = 1e-6  # on squared joint and root accelerations
+    force_weight: float = 1e-8  # on squared corner forces [1/N^2]
+    mu: float = 0.7  # friction the plan may use (the floor has 1.0)
+    sole_margin: float = 0.01  # corners moved inwards from the foot box [m]
+    torque_margin: float = 0.95  # joint torques within this share of the effort limits
+    stance_max_speed: float = 0.5  # the QP's stance test: reference foot slower than this [m/s] ...
+    stance_max_height: float = 0.05  # ... and its sole lower than this [m]
+    max_iter: int = 500
+    tolerance: float = 1e-6
+
+
+@dataclass
+class WindowReport:
+    start: int
+    stop: int
+    status: str
+    success: bool
+    iterations: int
+    seconds: float
+    retimed_swings: list = field(default_factory=list)
+    max_root_residual: float = 0.0  # [N or N m], largest of the six unactuated rows
+    peak_torque_ratio: float = 0.0
+    min_zmp_margin_mm: float = 0.0  # the forces' centre of pressure inside the stance corners (>0)
+
+
+@dataclass
+class OptimizeReport:
+    source: str
+    frames: int
+    fps: float
+    feasible: bool
+    windows: list[WindowReport]
+    distance_mm_mean: float = 0.0  # metric bodies, world frame, against the original
+    distance_mm_per_body: dict = field(default_factory=dict)
+    max_root_residual: float = 0.0
+    peak_torque_ratio: float = 0.0
+    min_zmp_margin_mm: float = 0.0
+    seconds: float = 0.0
+    failed_frames: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+class _Problem:
+    """The casadi functions every window shares (built once per robot and config)."""
+
+    def __init__(self, robot: RobotModel, config: OptimizeConfig):
+        self.robot, self.config = robot, config
+        cfg = robot.config
+        self.model = CasadiModel(robot)
+        soles = support.sole_points(robot, margin=config.sole_margin)
+        self.feet = list(cfg.feet_bodies)
+        self.corners = [soles[b] for b in self.feet]
+        self.sole_depth = -float(soles[self.feet[0]][0, 2])
+        self.dynamics = self.model.contact_rnea(self.feet, self.corners)
+        q = ca.SX.sym("q", self.model.nq)
+        joints = self.model.placements_of_joints(q)
+        frames = robot.model.frames
+        bodies, feet = [], []
+        for name in cfg.metric_bodies:
+            frame = frames[robot.frame_id(name)]
+            rot, pos = joints[frame.parentJoint]
+            bodies.append((pos + ca.mtimes(rot, ca.DM(frame.placement.translation))).T)
+        for name, corners in zip(self.feet, self.corners, strict=True):
+            frame = frames[robot.frame_id(name)]
+            rot_j, pos_j = joints[frame.parentJoint]
+            rot = ca.mtimes(rot_j, ca.DM(frame.placement.rotation))
+            pos = pos_j + ca.mtimes(rot_j, ca.DM(frame.placement.translation))
+            world = [(pos + ca.mtimes(rot, ca.DM(c))).T for c in corners]
+            feet.append(
+                ca.vertcat(
+                    pos[0], pos[1], pos[2], rot[0, 2], rot[1, 2], rot[0, 0], rot[1, 0], *[w[2] for w in world]
+                )
+            )
+        self.bodies = ca.Function("bodies", [q], [ca.vertcat(*bodies)])  # (24, 3)
+        # per foot: origin (3), the z-axis' horizontal part (2), the x-axis' (2), corner heights (4)
+        self.foot_terms = ca.Function("feet", [q], [ca.horzcat(*feet)])  # (11, feet)
+        q_prev, q_next = ca.SX.sym("qp", self.model.nq), ca.SX.sym("qn", self.model.nq)
+        f = ca.SX.sym("f", 3 * CORNERS * len(self.feet))
+        dt = 1.0 / config.fps
+        v, a = finite_differences(q_prev, q, q_next, dt, self.model.nv)
+        tau = self.dynamics(q, v, a, f)
+        self.node = ca.Function("node", [q_prev, q, q_next, f], [tau, v, a])
+        self._solvers: dict[int, tuple] = {}
+
+    def solver(self, n_frames: int) -> tuple[ca.Function, ca.Function]:
+        """IPOPT over a window of ``n_frames`` (built once per length; the references are
+        parameters and the schedule lives in the bounds), and the torques of a solution.
+        Every per-frame term is a casadi map over the frames, so the derivatives are
+        generated for one frame, not for each."""
+        if n_frames in self._solvers:
+            return self._solvers[n_frames]
+        config, nq = self.config, self.model.nq
+        n_feet = len(self.feet)
+        nf = 3 * CORNERS * n_feet
+        Q, F = ca.MX.sym("Q", nq, n_frames), ca.MX.sym("F", nf, n_frames)
+        ref_bodies = ca.MX.sym("bodies", len(self.robot.config.metric_bodies), 3 * n_frames)
+        ref_joints = ca.MX.sym("joints", nq - 7, n_frames)
+        tau, vel, acc = self.node.map(n_frames - 2)(Q[:, :-2], Q[:, 1:-1], Q[:, 2:], F[:, 1:-1])
+        bodies = self.bodies.map(n_frames)(Q)  # (24, 3 K)
+        feet = self.foot_terms.map(n_frames)(Q)  # (11, feet K): frame k's feet in columns k feet + i
+        cost = config.body_weight * ca.sumsqr(bodies - ref_bodies)
+        cost += config.joint_weight * ca.sumsqr(Q[7:, :] - ref_joints)
+        cost += config.force_weight * ca.sumsqr(F) + config.acceleration_weight * ca.sumsqr(acc)
+        mu = config.mu
+        friction = ca.vertcat(F[0::3, :] - mu * F[2::3, :], -F[0::3, :] - mu * F[2::3, :],
+                              F[1::3, :] - mu * F[2::3, :], -F[1::3, :] - mu * F[2::3, :])  # fmt: skip
+        moved = feet[0:2, n_feet:] - feet[0:2, :-n_feet]  # each foot's origin from one frame to the next
+        turned = feet[6, n_feet:] * feet[5, :-n_feet] - feet[5, n_feet:] * feet[6, :-n_feet]  # heading change
+        constraints = [
+            tau[:6, :], tau[6:, :], vel[6:, :], ca.sum1(Q[3:7, :] ** 2), friction,
+            feet[2, :] - self.sole_depth, feet[3:5, :], feet[7:11, :], moved, turned,
+        ]  # fmt: skip
+        g = ca.vertcat(*[ca.vec(expr) for expr in constraints])
+        x = ca.vertcat(ca.vec(Q), ca.vec(F))
+        p = ca.vertcat(ca.vec(ref_bodies), ca.vec(ref_joints))
+        options = {
+            "print_time": False,
+            "ipopt": {"max_iter": config.max_iter, "tol": config.tolerance, "print_level": 0, "sb": "yes",
+                      "mu_strategy": "adaptive"},
+        }  # fmt: skip
+        solver = ca.nlpsol(f"window{n_frames}", "ipopt", {"x": x, "f": cost, "g": g, "p": p}, options)
+        self._solvers[n_frames] = (solver, ca.Function("torques", [Q, F], [tau]))
+        return self._solvers[n_frames]
+
+
+def finite_differences(q_prev, q, q_next, dt: float, nv: int):
+    """Pinocchio's ``v`` and ``a`` at the middle configuration from three consecutive ones:
+    root linear velocity in the root's frame, angular velocity from the quaternion
+    increments (body frame), joints by central differences."""
+    quat_prev, quat, quat_next = q_prev[3:7], q[3:7], q_next[3:7]
+
+    def body_rate(a, b):  # 2 vec(conj(a) (x) b) / dt: the body-frame rate from a to b
+        av, aw, bv, bw = a[0:3], a[3], b[0:3], b[3]
+        return 2.0 * (aw * bv - bw * av - ca.cross(av, bv)) / dt
+
+    before, after = body_rate(quat_prev, quat), body_rate(quat, quat_next)
+    ang = 0.5 * (before + after)
+    rot = quaternion_matrix(quat)
+    lin = ca.mtimes(rot.T, q_next[0:3] - q_prev[0:3]) / (2 * dt)
+    alin = ca.mtimes(rot.T, q_next[0:3] - 2 * q[0:3] + q_prev[0:3]) / dt**2 - ca.cross(ang, lin)
+    aang = (after - before) / dt
+    vj = (q_next[7:] - q_prev[7:]) / (2 * dt)
+    aj = (q_next[7:] - 2 * q[7:] + q_prev[7:]) / dt**2
+    return ca.vertcat(lin, ang, vj), ca.vertcat(alin, aang, aj)
+
+
+def configurations(robot: RobotModel, motion: RobotMotion) -> np.ndarray:
+    """Pinocchio configurations (T, nq), quaternions made continuous (no sign flips)."""
+    qs = np.stack(
+        [
+            robot.configuration(*frame)
+            for frame in zip(motion.root_pos, motion.root_quat, motion.dof_pos, strict=True)
+        ]
+    )
+    for t in range(1, len(qs)):
+        if qs[t, 3:7] @ qs[t - 1, 3:7] < 0:
+            qs[t, 3:7] *= -1.0
+    return qs
+
+
+def reference_schedule(robot: RobotModel, motion: RobotMotion, config: OptimizeConfig) -> np.ndarray:
+    """Stance per frame and foot (T, feet) bool: the mask where the reference foot stands."""
+    feet = robot.config.feet_bodies
+    pos = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, feet)
+    sole = -support.sole_points(robot)[feet[0]][0, 2]
+    kinematic = stance_mask(pos, sole, motion.fps, config.stance_max_speed, config.stance_max_height)
+    return (motion.contact_mask > 0.0) & (kinematic > 0.5)
+
+
+def _intervals(stance: np.ndarray) -> list[tuple[int, int]]:
+    padded = np.concatenate([[False], stance, [False]]).astype(int)
+    edges = np.flatnonzero(np.diff(padded))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _solve_window(
+    problem: _Problem,
+    ref_q: np.ndarray,
+    ref_bodies: np.ndarray,
+    stance: np.ndarray,
+    fixed: np.ndarray | None,
+    guess: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One window: ``ref_q`` (K, nq), ``ref_bodies`` (K, 24, 3), ``stance`` (K, feet);
+    ``fixed`` (2, nq): the first two frames, held (None in the first window). Every
+    per-frame term is a casadi map over the frames, and the schedule lives in the bounds:
+    the derivatives are built once per window shape, not once per frame."""
+    config, robot = problem.config, problem.robot
+    cfg = robot.config
+    n_frames, nq = ref_q.shape
+    n_feet, per_foot = len(problem.feet), 3 * CORNERS
+    nf = per_foot * n_feet
+    inner = n_frames - 2
+    solver, check = problem.solver(n_frames)
+    down = stance.reshape(-1)  # frame-major, feet inner: the columns of the feet terms
+    both = (stance[1:] & stance[:-1]).reshape(-1)
+    bounds = [  # in the order of _Problem.solver's constraints
+        (np.zeros((6, inner)), np.zeros((6, inner))),
+        (np.tile(-config.torque_margin * cfg.effort_limit[:, None], inner), np.tile(config.torque_margin * cfg.effort_limit[:, None], inner)),
+        (np.tile(-cfg.velocity_limit[:, None], inner), np.tile(cfg.velocity_limit[:, None], inner)),
+        (np.ones(n_frames), np.ones(n_frames)),
+        (np.full(4 * (nf // 3) * n_frames, -np.inf), np.zeros(4 * (nf // 3) * n_frames)),
+        (np.where(down, 0.0, -np.inf), np.where(down, 0.0, np.inf)),
+        (np.tile(np.where(down, 0.0, -np.inf), (2, 1)), np.tile(np.where(down, 0.0, np.inf), (2, 1))),
+        (np.tile(np.where(down, -np.inf, 0.0), (4, 1)), np.full((4, down.size), np.inf)),
+        (np.tile(np.where(both, 0.0, -np.inf), (2, 1)), np.tile(np.where(both, 0.0, np.inf), (2, 1))),
+        (np.where(both, 0.0, -np.inf), np.where(both, 0.0, np.inf)),
+    ]  # fmt: skip
+    lbg = np.concatenate([np.reshape(lb, -1, order="F") for lb, _ in bounds])
+    ubg = np.concatenate([np.reshape(ub, -1, order="F") for _, ub in bounds])
+    lbq = np.tile(np.concatenate([np.full(7, -np.inf), cfg.dof_lower]), (n_frames, 1))
+    ubq = np.tile(np.concatenate([np.full(7, np.inf), cfg.dof_upper]), (n_frames, 1))
+    if fixed is not None:
+        lbq[:2], ubq[:2] = fixed, fixed
+    force_lb = np.zeros((n_frames, nf))
+    force_ub = np.zeros((n_frames, nf))
+    for i in range(n_feet):  # a standing foot's corners push (fz >= 0), a swinging one's are zero
+        cols = slice(per_foot * i, per_foot * (i + 1))
+        force_lb[:, cols] = np.where(stance[:, i, None], np.tile([-np.inf, -np.inf, 0.0], CORNERS), 0.0)
+        force_ub[:, cols] = np.where(stance[:, i, None], np.inf, 0.0)
+    f0 = np.zeros((n_frames, nf))
+    share = robot.mass * 9.81 / CORNERS
+    for k in range(n_frames):
+        standing = np.flatnonzero(stance[k])
+        for i in standing:
+            f0[k, per_foot * i + 2 : per_foot * (i + 1) : 3] = share / len(standing)
+    parameters = np.concatenate(
+        [np.hstack(list(ref_bodies)).reshape(-1, order="F"), ref_q[:, 7:].reshape(-1)]
+    )
+    start = guess.copy()
+    if fixed is not None:
+        start[:2] = fixed
+    result = solver(
+        x0=np.concatenate([start.reshape(-1), f0.reshape(-1)]),
+        lbx=np.concatenate([lbq.reshape(-1), force_lb.reshape(-1)]),
+        ubx=np.concatenate([ubq.reshape(-1), force_ub.reshape(-1)]),
+        lbg=lbg, ubg=ubg, p=parameters,
+    )  # fmt: skip
+    stats = solver.stats()
+    solution = np.array(result["x"]).ravel()
+    q_opt = solution[: nq * n_frames].reshape(n_frames, nq)
+    f_opt = solution[nq * n_frames :].reshape(n_frames, nf)
+    tau_opt = np.array(check(q_opt.T, f_opt.T))
+    info = {
+        "status": str(stats.get("return_status", "")),
+        "success": bool(stats.get("success", False)),
+        "iterations": int(stats.get("iter_count", 0)),
+        "root_residual": float(np.abs(tau_opt[:6]).max()),
+        "torque_ratio": float((np.abs(tau_opt[6:]) / cfg.effort_limit[:, None]).max()),
+    }
+    return q_opt, f_opt, info
+
+
+def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: RobotModel | None = None,
+             source: str = "", progress: bool = False) -> tuple[RobotMotion, np.ndarray, OptimizeReport]:  # fmt: skip
+    """The optimised motion (at ``config.fps``, its contact mask the schedule), its sole-corner
+    forces (T, feet, 4, 3) [N, world frame; at ``sole_points(margin=sole_margin)``] and the
+    report."""
+    from motion.feasibility import check_feasibility, infeasible_swings
+
+    config = config or OptimizeConfig()
+    robot = robot or default_robot()
+    started = time.perf_counter()
+    ref = motion.resample(config.fps)
+    n = ref.num_frames
+    ref_q = configurations(robot, ref)
+    ref_bodies = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos)
+    stance = reference_schedule(robot, ref, config)
+    problem = _Problem(robot, config)
+    size = max(int(round(config.window * config.fps)), 8)
+    step = max(size - int(round(config.overlap * config.fps)), 4)
+    solved = ref_q.copy()
+    forces = np.zeros((n, 3 * CORNERS * len(problem.feet)))
+    windows: list[WindowReport] = []
+    starts = list(range(0, max(n - 2, 1), step))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(starts), desc="optimize", unit="window")
+    for start in starts:
+        stop = min(start + size, n)
+        if stop - start < 4:
+            break
+        window_stance = stance[start:stop].copy()
+        fixed = solved[start : start + 2] if start > 0 else None
+        clock = time.perf_counter()
+        q, f, info = _solve_window(
+            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, solved[start:stop]
+        )
+        retimed: list = []
+        if not info["success"]:  # hold down the swings the reference itself cannot balance
+            outside = check_feasibility(ref.slice(start, stop), robot).zmp_outside_m
+            retimed = infeasible_swings(window_stance.astype(float), outside, peak=0.05)
+            for foot, a, b in retimed:
+                window_stance[a:b, foot] = True
+            if retimed:
+                q, f, info = _solve_window(
+                    problem,
+                    ref_q[start:stop],
+                    ref_bodies[start:stop],
+                    window_stance,
+                    fixed,
+                    solved[start:stop],
+                )
+        commit = stop if stop == n else min(start + step, n)
+        solved[start:stop], forces[start:stop] = q, f
+        stance[start:commit] = window_stance[: commit - start]
+        windows.append(WindowReport(
+            start=start, stop=stop, status=info["status"], success=info["success"], iterations=info["iterations"],
+            seconds=time.perf_counter() - clock, retimed_swings=[(int(a), start + int(b), start + int(c)) for a, b, c in retimed],
+            max_root_residual=info["root_residual"], peak_torque_ratio=info["torque_ratio"],
+        ))  # fmt: skip
+        if bar is not None:
+            bar.update()
+        if stop == n:
+            break
+    if bar is not None:
+        bar.close()
+    out = replace(
+        ref,
+        root_pos=solved[:, 0:3].copy(),
+        root_quat=rotations.xyzw_to_wxyz(
+            solved[:, 3:7] / np.linalg.norm(solved[:, 3:7], axis=1, keepdims=True)
+        ),
+        dof_pos=solved[:, 7:].copy(),
+        contact_mask=stance.astype(float),
+    )
+    report = _report(robot, problem, ref, out, forces, stance, windows, source)
+    report.seconds = time.perf_counter() - started
+    return out, forces.reshape(n, len(problem.feet), CORNERS, 3), report
+
+
+def _report(robot, problem, ref, out, forces, stance, windows, source) -> OptimizeReport:
+    bodies = robot.config.metric_bodies
+    error = np.linalg.norm(
+        robot.body_positions(out.root_pos, out.root_quat, out.dof_pos) - robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos),
+        axis=-1,
+    )  # fmt: skip
+    pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, problem.feet)
+    for window in windows:
+        margins = []
+        for t in range(window.start + 1, window.stop - 1):
+            down = np.flatnonzero(stance[t])
+            if not len(down):
+                continue
+            corners = [support.world_corners(problem.corners[i], pos[t, i], rot[t, i]) for i in down]
+            fz = np.concatenate([forces[t, 3 * CORNERS * i + 2 : 3 * CORNERS * (i + 1) : 3] for i in down])
+            if fz.sum() <= 1e-6:
+                continue
+            cop = (np.vstack(corners)[:, :2] * fz[:, None]).sum(axis=0) / fz.sum()
+            margins.append(-support.signed_distance(cop, support.support_polygon(corners)))
+        window.min_zmp_margin_mm = 1000.0 * float(min(margins)) if margins else 0.0
+    failed = [w for w in windows if not w.success]
+    return OptimizeReport(
+        source=source, frames=out.num_frames, fps=out.fps, feasible=not failed, windows=windows,
+        distance_mm_mean=1000.0 * float(error.mean()),
+        distance_mm_per_body={b: 1000.0 * float(error[:, j].mean()) for j, b in enumerate(bodies)},
+        max_root_residual=max((w.max_root_residual for w in windows), default=0.0),
+        peak_torque_ratio=max((w.peak_torque_ratio for w in windows), default=0.0),
+        min_zmp_margin_mm=min((w.min_zmp_margin_mm for w in windows), default=0.0),
+        failed_frames=[[w.start, w.stop] for w in failed],
+    )  # fmt: skip

@@ -1,0 +1,90 @@
+"""Trajectory optimisation (``motion.optimize``): the result obeys MuJoCo's dynamics with the
+optimised contact forces, and it repairs what is wrong with a reference and nothing else.
+
+Short clips (0.4 s at 50 Hz, one window) keep each solve to seconds.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from motion.feasibility import check_feasibility
+from motion.io import load_motion
+from motion.optimize import OptimizeConfig, optimize
+from robot import support
+from robot.model import default_robot
+from sim.inverse import inverse_dynamics
+
+CONFIG = OptimizeConfig(window=0.4, overlap=0.1)
+
+
+@pytest.fixture(scope="module")
+def squat():
+    return load_motion("slow_squat").resample(50).slice(0, 20)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return default_robot()
+
+
+def _soles(robot, config):
+    points = support.sole_points(robot, margin=config.sole_margin)
+    return [points[b] for b in robot.config.feet_bodies]
+
+
+def test_a_feasible_clip_comes_back_itself_and_obeys_mujocos_dynamics(squat, robot):
+    """slow_squat is robot-authored and balanced: the optimum is within 1 mm of it, and
+    MuJoCo's inverse dynamics of the result (mj_inverse, its own contacts off) with the
+    optimised corner forces leaves the root's six rows at zero (1e-6 N, N m) and the joint
+    torques inside the limits. The same forces scaled by 0.9 leave a tenth of the weight
+    unbalanced: the check can fail."""
+    out, forces, report = optimize(squat, CONFIG)
+    assert report.feasible and all(w.success for w in report.windows)
+    assert report.distance_mm_mean < 1.0
+    root, tau = inverse_dynamics(out, forces, _soles(robot, CONFIG))
+    assert np.abs(root).max() < 1e-6
+    assert (np.abs(tau) <= CONFIG.torque_margin * robot.config.effort_limit + 1e-6).all()
+    assert np.abs(tau).max() > 1.0  # the legs carry the robot: real torques
+    weight = robot.mass * 9.81
+    short, _ = inverse_dynamics(out, 0.9 * forces, _soles(robot, CONFIG))
+    assert np.abs(short[:, 2]).max() == pytest.approx(0.1 * weight, rel=0.05)
+    assert (forces[..., 2] >= -1e-6).all()
+    tangential = np.linalg.norm(forces[..., :2], axis=-1)
+    assert (tangential <= CONFIG.mu * forces[..., 2] * np.sqrt(2) + 1e-6).all()
+
+
+def test_a_floating_sliding_stance_comes_back_on_the_floor_and_still(squat, robot):
+    """The squat lifted 3 cm and drifting 5 cm forward: the reference's feet hover and
+    slide while its mask says they stand. The optimum puts every sole corner on the floor
+    (within 1 mm) and keeps each standing foot where it landed (within 1 mm), and keeps the
+    body near the reference (the drift is followed by the upper body, within 5 cm)."""
+    drift = np.linspace(0.0, 0.05, squat.num_frames)
+    lifted = replace(squat, root_pos=squat.root_pos + np.stack([drift, 0 * drift, 0 * drift + 0.03], axis=1))
+    feet = robot.config.feet_bodies
+    ref_pos = robot.body_positions(lifted.root_pos, lifted.root_quat, lifted.dof_pos, feet)
+    assert np.ptp(ref_pos[:, 0, 0]) > 0.04  # the reference's standing foot slides
+    out, _, report = optimize(lifted, CONFIG)
+    assert report.feasible
+    pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, feet)
+    for i, corners in enumerate(_soles(robot, CONFIG)):
+        heights = support.world_corners(corners, pos[:, i], rot[:, i])[..., 2]
+        assert np.abs(heights).max() < 1e-3
+        assert np.ptp(pos[:, i, :2], axis=0).max() < 1e-3
+    assert report.distance_mm_mean < 50.0
+
+
+def test_a_sway_whose_zmp_leaves_the_feet_comes_back_with_it_inside(squat, robot):
+    """A 2.5 Hz, 3 cm side-to-side sway of the standing squat: its ZMP swings ~0.3 m outside
+    the feet. The optimum's ZMP (from its own kinematics, ``check_feasibility``) stays
+    inside the support (within 5 mm: the sole margin is 1 cm)."""
+    t = np.arange(squat.num_frames) * squat.dt
+    sway = 0.03 * np.sin(2 * np.pi * 2.5 * t)
+    swaying = replace(squat, root_pos=squat.root_pos + np.stack([0 * t, sway, 0 * t], axis=1))
+    before = check_feasibility(swaying, robot).zmp_outside_m
+    assert np.nanmax(before[2:-2]) > 0.1
+    out, _, report = optimize(swaying, CONFIG)
+    assert report.feasible
+    after = check_feasibility(out, robot).zmp_outside_m
+    assert np.nanmax(after[2:-2]) < 0.005
