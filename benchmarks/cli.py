@@ -14,6 +14,8 @@ commands:
   motion plot FILE --out FIG.png    joint curves, contacts, CoM / ZMP track
   motion zmp-filter SRC --out OUT   move a motion's CoM so its ZMP stays in the support
   motion feasibility FILE           where the robot cannot perform it as given (torque, ZMP per window)
+  motion optimize SRC --out OUT.npz the dynamically feasible G1 motion nearest to SRC (trajectory
+                                    optimisation, IPOPT) [--report R.json] [--window S]
   motion builtins                   regenerate assets/motions/*.npz from their keyframes
   motion refine MOTION --out OUT    track with the QP in MuJoCo, write what the robot did
   track MOTION --controller SPEC    roll out a controller, print metrics; SPEC: pd | qp[:BACKEND][,KEY=VALUE...]

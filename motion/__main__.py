@@ -123,6 +123,40 @@ def _feasibility(motion: RobotMotion, args) -> str:
     return "\n".join(lines)
 
 
+def _optimize(args) -> int:
+    import json
+
+    from motion.io import load_motion, save_motion
+    from motion.optimize import optimize
+
+    motion = load_motion(args.src)
+    if args.frames:
+        start, _, stop = args.frames.partition(":")
+        motion = motion.slice(int(start or 0), int(stop) if stop else motion.num_frames)
+    config = args.optimize_flags.build(args)
+    result, _, report = optimize(motion, config, source=str(args.src), progress=True)
+    for w in report.windows:
+        retimed = f", re-timed swings {w.retimed_swings}" if w.retimed_swings else ""
+        print(
+            f"  frames {w.start:4d}-{w.stop:4d}: {w.status} after {w.iterations} iterations, {w.seconds:.1f} s; "
+            f"root residual {w.max_root_residual:.1e}, peak torque {w.peak_torque_ratio:.2f} of the limit, "
+            f"CoP {w.min_zmp_margin_mm:.0f} mm inside{retimed}"
+        )
+    if args.report:
+        args.report.write_text(json.dumps(report.as_dict(), indent=1))
+    print(
+        f"{report.frames} frames in {report.seconds:.0f} s ({report.seconds / max(result.duration, 1e-9):.1f} s per "
+        f"second of motion); distance to the original {report.distance_mm_mean:.1f} mm (metric bodies, mean)"
+    )
+    if not report.feasible:
+        frames = ", ".join(f"{a}-{b}" for a, b in report.failed_frames)
+        print(f"error: {args.src}: no dynamically feasible motion found for frames {frames} (50 Hz); "
+              "nothing written", file=sys.stderr)  # fmt: skip
+        return 2
+    print(f"wrote {save_motion(result, args.out)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """``kungfubot motion``'s parser (its subcommands are listed by ``kungfubot --help``)."""
     parser = argparse.ArgumentParser(prog="kungfubot motion")
@@ -172,6 +206,23 @@ def build_parser() -> argparse.ArgumentParser:
     p_feas.add_argument("--fps", type=float, default=50.0, help="resample to this rate first")
     p_feas.add_argument("--window", type=float, default=2.0, help="window length [s]")
     p_feas.add_argument("--zmp-tolerance", type=float, default=0.05, help="ZMP outside by more than this [m]")
+    p_opt = sub.add_parser(
+        "optimize", help="the dynamically feasible G1 motion nearest to SRC (trajectory optimisation)"
+    )
+    p_opt.add_argument("src")
+    p_opt.add_argument("--out", required=True, type=Path, help="the optimised motion (.npz)")
+    p_opt.add_argument("--report", type=Path, help="per window and for the clip, as JSON")
+    p_opt.add_argument("--frames", help="optimise frames START:STOP (at the clip's rate) only, e.g. 0:100")
+    from motion.optimize import OptimizeConfig
+    from robot.config_flags import ConfigFlags
+
+    flags = ConfigFlags(p_opt, OptimizeConfig())
+    flags.add("--window", "window", help="window length [s]")
+    flags.add("--overlap", "overlap", help="seconds of each window that the next solves again")
+    flags.add("--body-weight", "body_weight", help="cost of the metric bodies' squared position error")
+    flags.add("--mu", "mu", help="friction coefficient the plan may use")
+    flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
+    p_opt.set_defaults(optimize_flags=flags)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)
     return parser
@@ -219,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif args.command == "feasibility":
             print(_feasibility(load_motion(args.file).resample(args.fps), args))
+        elif args.command == "optimize":
+            return _optimize(args)
         elif args.command == "builtins":
             from motion.builtin import write_builtins
 

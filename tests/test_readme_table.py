@@ -23,9 +23,15 @@ ROWS = [
         "**taught by the QP** (`teacher_horse_stance/best.pt`",
         "rl:{results}/teacher_horse_stance/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, randomised world**",
+        "rl:{results}/teacher_horse_stance_dr/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
     ("human_squat", "`qp`", "qp"),
+    ("Charleston_dance", "`qp`", "qp"),
     (
         "human_squat",
         "**taught by the QP** (`teacher_human_squat/best.pt`",
