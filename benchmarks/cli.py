@@ -30,8 +30,10 @@ commands:
                                     controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
   render MOTION --controller SPEC --out FILE.mp4 [--gif]
                                     headless video with a ghost of the reference
-  perf [--qp] [--env] [--train ...] our world's step cost against a bare mj_step; the QP's step;
-                                    env throughput; a training iteration split into its parts
+  perf [--qp] [--env] [--train ...] [--optimize]
+                                    our world's step cost against a bare mj_step; the QP's step;
+                                    env throughput; a training iteration split into its parts;
+                                    trajectory-optimisation solve time per second of motion
 """
 
 

@@ -239,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         help="with --qp: also time each backend without the ZMP-preview CoM plan",
     )
     parser.add_argument("--retarget", action="store_true", help="also time the retargeting IK")
+    parser.add_argument(
+        "--optimize",
+        action="store_true",
+        help="only time the trajectory optimisation (s of solve per s of motion)",
+    )
     parser.add_argument("--env", action="store_true", help="also time the RL env against raw physics")
     parser.add_argument("--envs", type=int, default=8, help="worlds in the RL env timing")
     parser.add_argument(
@@ -258,6 +263,11 @@ def main(argv: list[str] | None = None) -> int:
         "at 8x96, 1 thread, in the same run",
     )
     args = parser.parse_args(argv)
+    if args.optimize:
+        from benchmarks.perf_optimize import print_optimize
+
+        print_optimize()
+        return 0
     if args.train is not None:
         print(
             f"training iterations on slow_squat ({'DAgger from the QP' if args.teacher else 'PBHC PPO'},"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,13 +35,18 @@ def track(
     init_dof_noise: float = 0.0,
     progress: bool = False,
     motion_label: str | None = None,
+    score_against: RobotMotion | None = None,
 ) -> dict:
-    """Roll the controller out once per seed and return the JSON-ready result."""
+    """Roll the controller out once per seed and return the JSON-ready result. The metrics
+    compare the robot with ``motion``, or with ``score_against`` (e.g. the original clip
+    when ``motion`` is its optimised version; the same duration, resampled to the world's
+    rate)."""
     rollouts = []
     for seed in range(seeds):
         controller = make_controller(controller_spec)
         traj = rollout(controller, motion, seed=seed, init_dof_noise=init_dof_noise, progress=progress)
-        metrics = tracking_metrics(traj.achieved, traj.reference)
+        scored = traj.reference if score_against is None else _same_frames(score_against, traj.reference)
+        metrics = tracking_metrics(traj.achieved, scored)
         rollouts.append(
             {
                 "seed": seed,
@@ -59,6 +65,7 @@ def track(
 
     return {
         "motion": motion_label or motion.name,
+        "scored_against": "the tracked motion" if score_against is None else score_against.name,
         "controller": controller_spec,
         "fps": motion.fps,
         "init_dof_noise": init_dof_noise,
@@ -69,9 +76,22 @@ def track(
     }
 
 
+def _same_frames(original: RobotMotion, tracked: RobotMotion) -> RobotMotion:
+    """``original`` at ``tracked``'s rate and frame count (ValueError if they do not last as long)."""
+    out = original.resample(tracked.fps)
+    if abs(out.num_frames - tracked.num_frames) > 1:
+        raise ValueError(
+            f"the motion to score against lasts {original.duration:.2f} s, the tracked one {tracked.duration:.2f} s"
+        )
+    if out.num_frames < tracked.num_frames:  # one frame short after resampling: hold the last
+        out = replace(out, **{k: np.concatenate([getattr(out, k), getattr(out, k)[-1:]])
+                              for k in ("root_pos", "root_quat", "dof_pos", "contact_mask")})  # fmt: skip
+    return out.slice(0, tracked.num_frames)
+
+
 def format_table(result: dict) -> str:
     lines = [
-        f"motion {result['motion']}  controller {result['controller']}  "
+        f"motion {result['motion']}  controller {result['controller']}  scored against {result['scored_against']}  "
         f"rollouts {len(result['rollouts'])}  fell {sum(r['fell'] for r in result['rollouts'])}",
         f"{'metric':<14}{'mean':>12}{'std':>10}  unit",
     ]
@@ -94,6 +114,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--json", type=Path, help="write the full result here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--score-against",
+        metavar="ORIGINAL",
+        help="compute the metrics against this motion (the original of an optimised MOTION) instead",
+    )
     args = parser.parse_args(argv)
     try:
         motion = load_motion(args.motion)
@@ -104,8 +129,9 @@ def main(argv: list[str] | None = None) -> int:
             args.init_noise,
             progress=not args.quiet,
             motion_label=args.motion,
+            score_against=load_motion(args.score_against) if args.score_against else None,
         )
-    except (ControllerSpecError, MotionValidationError, FileNotFoundError) as exc:
+    except (ControllerSpecError, MotionValidationError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(format_table(result))

@@ -53,10 +53,20 @@ def _process(args) -> int:
         skeleton = "smpl"
     else:
         human = read_bvh(args.src)
+    from motion.optimize import OptimizeConfig
+
     config = PipelineConfig(
-        skeleton=skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale
-    )
+        skeleton=skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale,
+        optimize=OptimizeConfig() if args.optimize else None,
+    )  # fmt: skip
     motion, report = process(human, config)
+    if "optimize" in report and not report["optimize"]["feasible"]:
+        frames = ", ".join(f"{a}-{b}" for a, b in report["optimize"]["failed_frames"])
+        print(
+            f"error: {args.src}: the optimisation found no feasible motion for frames {frames}",
+            file=sys.stderr,
+        )
+        return 2
     motion.save(args.out)
     f, r, c, k = report["filter"], report["retarget"], report["correction"], report["contact"]
     print(
@@ -188,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_proc.add_argument(
         "--strict", action="store_true", help="exit 1 when the physics filter rejects the motion"
+    )
+    p_proc.add_argument(
+        "--optimize", action="store_true", help="end with the trajectory optimisation (motion optimize)"
     )
     p_plot = sub.add_parser("plot", help="joint curves, contacts, CoM / ZMP track as a PNG")
     p_plot.add_argument("file")

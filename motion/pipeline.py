@@ -22,6 +22,7 @@ from motion.feasibility import check_feasibility
 from motion.filter import FilterConfig, stability_filter
 from motion.format import RobotMotion
 from motion.human import HumanMotion
+from motion.optimize import OptimizeConfig, optimize
 from motion.retarget import RetargetConfig, Retargeter, skeletons
 from robot.model import default_robot
 from robot.support import sole_points
@@ -54,6 +55,9 @@ class PipelineConfig:
     # ZMP dynamics filter after the correction (motion.dynamics_filter), margin in metres
     zmp_filter: bool = False
     zmp_margin: float = 0.02
+    # end with the trajectory optimisation (motion.optimize): the dynamically feasible motion
+    # nearest to the retargeted one; ``report["optimize"]`` says how near and whether it is
+    optimize: OptimizeConfig | None = None
 
 
 def role_positions(human: HumanMotion, skeleton: str) -> dict[str, np.ndarray]:
@@ -148,6 +152,10 @@ def process(human: HumanMotion, config: PipelineConfig | None = None) -> tuple[R
             margin=config.zmp_margin,
         )
         report["zmp_filter"] = zmp.as_dict()
+    if config.optimize is not None:
+        motion, _, optimized = optimize(motion, config.optimize, source=human.name)
+        report["optimize"] = {k: v for k, v in optimized.as_dict().items() if k != "windows"}
+        report["optimize"]["windows"] = len(optimized.windows)
     motion = replace(motion, meta={**motion.meta, "source": human.name, "filter_accepted": verdict.accepted})
     motion.validate(human.name)
     report["feasibility"] = check_feasibility(motion).summary()

@@ -118,3 +118,27 @@ def test_score_frames_scores_a_prefix_of_the_whole_clip_rollout():
     assert prefix["elr"] == 1.0 and not prefix["fell"]
     assert prefix["frames"] == prefix["reference_frames"] == 10
     assert prefix["metrics"]["E_mpbpe_mm"] < full["metrics"]["E_mpbpe_mm"]
+
+
+def test_track_scores_against_another_reference():
+    """``score_against``: the rollout tracks one motion and is scored against another of
+    the same duration (the original of an optimised clip). Against itself the numbers are
+    the plain ones; against a copy lifted 5 cm, the global body error is 5 cm give or take
+    the plain error (triangle inequality) and the root-relative one does not move."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from benchmarks.track import track
+    from motion.io import load_motion
+
+    motion = load_motion("slow_squat").slice(0, 40)
+    plain = track(motion, "pd", seeds=1)["mean"]
+    itself = track(motion, "pd", seeds=1, score_against=motion)["mean"]
+    lifted = replace(motion, root_pos=motion.root_pos + np.array([0.0, 0.0, 0.05]))
+    against = track(motion, "pd", seeds=1, score_against=lifted)
+    assert itself == plain
+    assert abs(against["mean"]["E_g_mpbpe_mm"] - 50.0) <= plain["E_g_mpbpe_mm"] + 1e-6
+    assert against["mean"]["E_g_mpbpe_mm"] > plain["E_g_mpbpe_mm"] + 20.0
+    assert against["mean"]["E_mpbpe_mm"] == pytest.approx(plain["E_mpbpe_mm"], abs=1e-6)
+    assert against["scored_against"] == lifted.name
