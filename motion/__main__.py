@@ -38,27 +38,25 @@ def _process(args) -> int:
     import json
 
     from motion.io.bvh import read_bvh
-    from motion.pipeline import PipelineConfig, process
+    from motion.pipeline import process
 
-    skeleton = args.skeleton
+    config = args.pipeline_flags.build(args)
     if Path(args.src).suffix == ".npz":
         from motion.io.smpl import read_smpl_motion
 
         human = read_smpl_motion(args.src, model=args.smpl)
-        skeleton = "smpl"
+        config = dataclasses.replace(config, skeleton="smpl")
     elif Path(args.src).suffix == ".pt":
         from motion.io.smpl import read_gvhmr
 
         human = read_gvhmr(args.src, model=args.smpl)
-        skeleton = "smpl"
+        config = dataclasses.replace(config, skeleton="smpl")
     else:
         human = read_bvh(args.src)
-    from motion.optimize import OptimizeConfig
+    if args.optimize:
+        from motion.optimize import OptimizeConfig
 
-    config = PipelineConfig(
-        skeleton=skeleton, fps=args.fps, transition_seconds=args.transition, scale=args.scale,
-        optimize=OptimizeConfig() if args.optimize else None,
-    )  # fmt: skip
+        config = dataclasses.replace(config, optimize=OptimizeConfig(fps=config.fps))
     motion, report = process(human, config)
     if "optimize" in report and not report["optimize"]["feasible"]:
         frames = ", ".join(f"{a}-{b}" for a, b in report["optimize"]["failed_frames"])
@@ -187,12 +185,18 @@ def build_parser() -> argparse.ArgumentParser:
     p_proc.add_argument("src")
     p_proc.add_argument("--out", required=True, type=Path)
     p_proc.add_argument("--report", type=Path, help="write the step-by-step report as JSON")
-    p_proc.add_argument("--skeleton", default="cmu", help="cmu | lafan | smpl (assets/skeletons.toml)")
-    p_proc.add_argument("--scale", type=float, help="human-to-robot scale (default: leg-length ratio)")
-    p_proc.add_argument("--fps", type=float, default=50.0)
-    p_proc.add_argument(
-        "--transition", type=float, default=0.5, help="seconds of blend from/to the default pose"
+    from motion.pipeline import PipelineConfig
+    from robot.config_flags import ConfigFlags
+
+    pipeline_flags = ConfigFlags(p_proc, PipelineConfig())
+    pipeline_flags.add("--skeleton", "skeleton", help="cmu | lafan | smpl (assets/skeletons.toml)")
+    pipeline_flags.add(
+        "--scale", "scale", type=float, help="human-to-robot scale (default: leg-length ratio)"
     )
+    pipeline_flags.add("--fps", "fps")
+    pipeline_flags.add("--transition", "transition_seconds", help="seconds of blend from/to the default pose")
+    pipeline_flags.add("--zmp-filter", "zmp_filter", help="move the CoM so the ZMP stays in the support")
+    p_proc.set_defaults(pipeline_flags=pipeline_flags)
     p_proc.add_argument(
         "--smpl", help="SMPL model .npz or folder, for SMPL/AMASS .npz input (or $KUNGFUBOT_SMPL_MODEL)"
     )

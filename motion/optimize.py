@@ -58,6 +58,7 @@ class OptimizeConfig:
     stance_max_height: float = 0.05  # ... and its sole lower than this [m]
     max_iter: int = 500
     tolerance: float = 1e-6
+    hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
 
 
 @dataclass
@@ -169,7 +170,7 @@ class _Problem:
         options = {
             "print_time": False,
             "ipopt": {"max_iter": config.max_iter, "tol": config.tolerance, "print_level": 0, "sb": "yes",
-                      "mu_strategy": "adaptive"},
+                      "mu_strategy": "adaptive", "hessian_approximation": config.hessian},
         }  # fmt: skip
         solver = ca.nlpsol(f"window{n_frames}", "ipopt", {"x": x, "f": cost, "g": g, "p": p}, options)
         self._solvers[n_frames] = (solver, ca.Function("torques", [Q, F], [tau]))
