@@ -128,6 +128,8 @@ def run_job(job: Job) -> dict:
             wall_s=time.perf_counter() - start,
             physical_parameters=world_config.physical_parameters(),
         )
+        if traj.error:  # a bad command ended it: an error row, with the frames before it scored
+            row["error"] = f"CommandError: {traj.error}"
     except Exception as exc:  # noqa: BLE001 -- reported as an error row, never dropped
         if motion is None:
             row["tier"] = motion_tier(None, job.motion)

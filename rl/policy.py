@@ -20,7 +20,7 @@ from rl.env import (
 )
 from rl.ppo import ActorCritic, PPOConfig
 from robot.config import load_robot_config
-from sim.command import Command, State
+from sim.command import Command, CommandError, State
 
 
 class PolicyController:
@@ -102,6 +102,9 @@ class PolicyController:
                 )  # fmt: skip
             )
         obs = np.concatenate(blocks).astype(np.float32)
+        if not np.isfinite(obs).all():
+            bad = np.flatnonzero(~np.isfinite(obs))
+            raise CommandError(f"the policy's observation is non-finite at entries {bad[:8].tolist()}")
         action = self._actor(obs)
         if self.qp is not None:
             command = self.qp.act(state, t)

@@ -7,6 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
+class CommandError(ValueError):
+    """A command the simulator must not step with: wrong shape, non-finite, negative gains."""
+
+
 @dataclass
 class Command:
     """Per joint target position, velocity, PD gains and feed-forward torque.
@@ -35,14 +39,16 @@ class Command:
         fields = (self.q, self.dq, self.kp, self.kd, self.tau)
         if any(np.shape(v) != (num_dof,) for v in fields):
             shapes = {n: np.shape(v) for n, v in zip(("q", "dq", "kp", "kd", "tau"), fields, strict=True)}
-            raise ValueError(f"every Command field must have shape ({num_dof},), got {shapes}")
+            raise CommandError(f"every Command field must have shape ({num_dof},), got {shapes}")
         if not np.isfinite(np.concatenate(fields)).all():
             bad = [
                 n
                 for n, v in zip(("q", "dq", "kp", "kd", "tau"), fields, strict=True)
                 if not np.isfinite(v).all()
             ]
-            raise ValueError(f"Command holds a non-finite value in {bad}")
+            raise CommandError(f"Command holds a non-finite value in {bad}")
+        if (np.asarray(self.kp) < 0).any() or (np.asarray(self.kd) < 0).any():
+            raise CommandError("Command holds a negative gain (kp or kd)")
 
 
 @dataclass

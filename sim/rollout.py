@@ -9,7 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from motion.format import RobotMotion
-from sim.command import Command, State
+from sim.command import Command, CommandError, State
 from sim.world import World, WorldConfig
 
 
@@ -44,6 +44,7 @@ class Trajectory:
     foot_force: np.ndarray
     seed: int = 0
     stats: dict = field(default_factory=dict)
+    error: str = ""  # why the rollout stopped before the clip's end, if not a fall (a bad command)
 
     @property
     def elr(self) -> float:
@@ -89,11 +90,14 @@ def rollout(
 
     states: list[State] = [state]
     torques = [np.zeros(world.config.num_dof)]
-    fell = False
+    fell, error = False, ""
     steps = range(reference.num_frames - 1)
     for k in tqdm(steps, desc=f"{motion.name} seed {seed}", disable=not progress, leave=False):
-        command = controller.act(state, k * world.control_dt)
-        state = world.step(command)
+        try:  # a bad command (NaN, wrong shape, negative gain) ends the rollout before MuJoCo sees it
+            state = world.step(controller.act(state, k * world.control_dt))
+        except CommandError as exc:
+            error = f"control step {k} (t = {k * world.control_dt:.2f} s): {exc}"
+            break
         if world.has_fallen(state):
             fell = True
             break
@@ -109,6 +113,7 @@ def rollout(
         name=f"{motion.name} (achieved)",
     )
     stats = dict(getattr(controller, "stats", {}) or {})
+    stats["bad_commands"] = int(bool(error))
     return Trajectory(
         achieved=achieved,
         reference=reference,
@@ -118,4 +123,5 @@ def rollout(
         foot_force=np.array([s.foot_force for s in states]),
         seed=seed,
         stats=stats,
+        error=error,
     )

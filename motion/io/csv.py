@@ -75,39 +75,43 @@ def read_csv(
     width = None
     num_dof = None
     columns: tuple[str, ...] = ()
-    with open(path, encoding="utf-8", newline="") as f:
-        for line_no, line in enumerate(f, start=1):
-            text = line.strip()
-            if not text:
-                continue
-            frame = len(rows)
-            cells = text.split(",")
-            if width is None:
-                if len(cells) not in valid_widths:
-                    raise MotionValidationError(
-                        f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns; expected "
-                        f"{len(ROOT_COLUMNS) + cfg.num_dof} (root xyz, quat xyzw, 23 joints) or "
-                        f"{len(ROOT_COLUMNS) + 29} (root xyz, quat xyzw, 29 G1 joints)"
-                    )
-                width = len(cells)
-                num_dof = valid_widths[width]
-                columns = _column_names(num_dof)
-            elif len(cells) != width:
+    try:
+        text_lines = Path(path).read_bytes().decode("utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        raise MotionValidationError(
+            f"{path}: not a text CSV file (byte {exc.start} is not UTF-8: a binary file?)"
+        ) from None
+    for line_no, line in enumerate(text_lines, start=1):
+        text = line.strip()
+        if not text:
+            continue
+        frame = len(rows)
+        cells = text.split(",")
+        if width is None:
+            if len(cells) not in valid_widths:
                 raise MotionValidationError(
-                    f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns, "
-                    f"earlier rows have {width}"
+                    f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns; expected "
+                    f"{len(ROOT_COLUMNS) + cfg.num_dof} (root xyz, quat xyzw, 23 joints) or "
+                    f"{len(ROOT_COLUMNS) + 29} (root xyz, quat xyzw, 29 G1 joints)"
                 )
-            values = []
-            for col, cell in enumerate(cells):
-                try:
-                    values.append(float(cell))
-                except ValueError:
-                    hint = " (this layout has no header row)" if frame == 0 else ""
-                    raise MotionValidationError(
-                        f"{path}: row {line_no} (frame {frame}), column {col + 1} ({columns[col]}): "
-                        f"non-numeric value {cell.strip()!r}{hint}"
-                    ) from None
-            rows.append(values)
+            width = len(cells)
+            num_dof = valid_widths[width]
+            columns = _column_names(num_dof)
+        elif len(cells) != width:
+            raise MotionValidationError(
+                f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns, earlier rows have {width}"
+            )
+        values = []
+        for col, cell in enumerate(cells):
+            try:
+                values.append(float(cell))
+            except ValueError:
+                hint = " (this layout has no header row)" if frame == 0 else ""
+                raise MotionValidationError(
+                    f"{path}: row {line_no} (frame {frame}), column {col + 1} ({columns[col]}): "
+                    f"non-numeric value {cell.strip()!r}{hint}"
+                ) from None
+        rows.append(values)
     if not rows:
         raise MotionValidationError(f"{path}: no frames (the file is empty)")
     data = np.array(rows, dtype=np.float64)
