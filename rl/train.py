@@ -139,11 +139,26 @@ class Runner:
                 "labels": self.dagger.total if self.dagger is not None else 0,
                 "config": json.dumps(asdict(self.config), default=str),
                 "base_qp": self._base_qp_record(),
+                "rng": self._rng_states(),
             },
             partial,
         )
         partial.replace(path)
         return path
+
+    def _rng_states(self) -> dict:
+        """The random streams a resumed run continues (the env's where it runs in-process)."""
+        states = {"train": self.rng.bit_generator.state, "torch": torch.get_rng_state()}
+        env_rng = getattr(self.env, "rng", None)
+        if env_rng is not None:
+            states["env"] = env_rng.bit_generator.state
+        return states
+
+    def _set_rng_states(self, states: dict) -> None:
+        self.rng.bit_generator.state = states["train"]
+        torch.set_rng_state(states["torch"])
+        if "env" in states and getattr(self.env, "rng", None) is not None:
+            self.env.rng.bit_generator.state = states["env"]
 
     def close(self) -> None:
         """Stop the env's worker processes (a no-op for the in-process env)."""
@@ -167,6 +182,8 @@ class Runner:
         self.iteration, self.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
         self.env.sigma.load_state_dict(ckpt["sigma"])
         self.env.curricula.load_state_dict(ckpt["curricula"])
+        if "rng" in ckpt:
+            self._set_rng_states(ckpt["rng"])
         self.phase = str(ckpt.get("phase", "ppo"))
         self.phase_iterations = int(ckpt.get("phase_iterations", 0))
         if self.config.teacher and self.phase != "dagger":

@@ -91,3 +91,76 @@ def test_a_binary_file_named_csv_is_one_clear_error(tmp_path):
     path.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(MotionValidationError, match=r"motion\.csv: not a text CSV file \(byte 128"):
         load(path)
+
+
+def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
+    """``kungfubot train`` killed with SIGKILL mid-run: the checkpoint on disk is whole (it
+    is written to a temporary file and renamed), at most one checkpoint interval (20
+    iterations) is lost, and ``--resume`` continues the counters, the optimiser, sigma, the
+    curricula and the random streams, with progress.csv's rows continuing without a gap or
+    a repeat."""
+    import csv
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torch
+
+    out = tmp_path / "run"
+    command = [
+        sys.executable,
+        "-m",
+        "rl",
+        "train",
+        "slow_squat",
+        "--envs",
+        "2",
+        "--steps-per-env",
+        "8",
+        "--out",
+        str(out),
+    ]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(
+        [*command, "--steps", "10000000"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    log = out / "progress.csv"
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            rows = log.read_text().count("\n") - 1 if log.exists() else 0
+            if rows >= 45 and (out / "model.pt").exists():
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the training wrote no checkpoint in 4 minutes")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    written = [int(r["iteration"]) for r in csv.DictReader(log.open())]
+    ckpt = torch.load(out / "model.pt", weights_only=True)  # whole, never a partial file
+    assert written[-1] - ckpt["iteration"] <= 20
+    assert ckpt["rng"]["train"]["bit_generator"] == "PCG64"
+    steps = int(ckpt["total_steps"])
+    resumed = subprocess.run(
+        [*command, "--resume", str(out), "--steps", str(steps + 32)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"iteration {ckpt['iteration']}, {steps} steps" in resumed.stdout
+    after = torch.load(out / "model.pt", weights_only=True)
+    assert after["iteration"] == ckpt["iteration"] + 2 and after["total_steps"] == steps + 32
+    assert not torch.equal(after["rng"]["torch"], ckpt["rng"]["torch"])  # the streams went on ...
+    from rl.train import Runner, TrainConfig
+
+    runner = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=1), tmp_path / "probe")
+    runner.load(out / "model.pt")  # ... from where the checkpoint left them
+    assert torch.equal(torch.get_rng_state(), after["rng"]["torch"])
+    assert runner.env.rng.bit_generator.state == after["rng"]["env"]
+    iterations = [int(r["iteration"]) for r in csv.DictReader(log.open())]
+    assert iterations == list(range(1, after["iteration"] + 1))
