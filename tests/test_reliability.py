@@ -158,7 +158,9 @@ def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
     assert not torch.equal(after["rng"]["torch"], ckpt["rng"]["torch"])  # the streams went on ...
     from rl.train import Runner, TrainConfig
 
-    runner = Runner(TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=1), tmp_path / "probe")
+    runner = Runner(
+        TrainConfig(motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=1), tmp_path / "probe"
+    )
     runner.load(out / "model.pt")  # ... from where the checkpoint left them
     assert torch.equal(torch.get_rng_state(), after["rng"]["torch"])
     assert runner.env.rng.bit_generator.state == after["rng"]["env"]
