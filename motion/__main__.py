@@ -238,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     flags.add("--overlap", "overlap", help="seconds of each window that the next solves again")
     flags.add("--body-weight", "body_weight", help="cost of the metric bodies' squared position error")
     flags.add("--mu", "mu", help="friction coefficient the plan may use")
+    flags.add("--sole-margin", "sole_margin", help="corners moved inwards from the foot box [m]")
+    flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
     p_opt.set_defaults(optimize_flags=flags)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
