@@ -241,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     flags.add("--sole-margin", "sole_margin", help="corners moved inwards from the foot box [m]")
     flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
+    flags.add("--threads", "threads", help="threads for the per-frame dynamics")
     p_opt.set_defaults(optimize_flags=flags)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)

@@ -27,6 +27,7 @@ infeasible, never written as feasible.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -59,6 +60,9 @@ class OptimizeConfig:
     max_iter: int = 500
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
+    threads: int = field(
+        default_factory=lambda: os.cpu_count() or 1
+    )  # for the per-frame dynamics and derivatives
 
 
 @dataclass
@@ -149,7 +153,12 @@ class _Problem:
         Q, F = ca.MX.sym("Q", nq, n_frames), ca.MX.sym("F", nf, n_frames)
         ref_bodies = ca.MX.sym("bodies", len(self.robot.config.metric_bodies), 3 * n_frames)
         ref_joints = ca.MX.sym("joints", nq - 7, n_frames)
-        tau, vel, acc = self.node.map(n_frames - 2)(Q[:, :-2], Q[:, 1:-1], Q[:, 2:], F[:, 1:-1])
+        node = (
+            self.node.map(n_frames - 2, "thread", config.threads)
+            if config.threads > 1
+            else self.node.map(n_frames - 2)
+        )
+        tau, vel, acc = node(Q[:, :-2], Q[:, 1:-1], Q[:, 2:], F[:, 1:-1])
         bodies = self.bodies.map(n_frames)(Q)  # (24, 3 K)
         feet = self.foot_terms.map(n_frames)(Q)  # (11, feet K): frame k's feet in columns k feet + i
         cost = config.body_weight * ca.sumsqr(bodies - ref_bodies)
