@@ -7,7 +7,6 @@ default run tries 100 cases per reader; ``pytest -m slow`` runs the 1,000-case c
 """
 
 import io
-import pickle
 import zipfile
 from collections import Counter
 from pathlib import Path
@@ -184,7 +183,6 @@ def test_pbhc_reader_never_runs_a_payload(tmp_path, payload):
     )
     _refused_or_valid(_write(tmp_path, "payload.pkl", data))
     assert not (tmp_path / "pwned").exists()
-    assert pickle.loads is not None  # the module still works; nothing was monkeypatched
 
 
 # --------------------------------------------------------------------- round trips
