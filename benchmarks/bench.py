@@ -23,6 +23,7 @@ import time
 import tomllib
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -246,6 +247,37 @@ def summary_plot(table: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _run_pool(jobs: list[Job], workers: int, bar) -> list[dict]:
+    """The jobs over ``workers`` processes. A worker that dies (killed, crashed, out of
+    memory) breaks the pool and every job still in it; those jobs run again one process
+    each, so the one that kills its process becomes an error row and the others complete."""
+    rows, broken = [], []
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for future in as_completed(futures):
+            try:
+                rows.append(future.result())
+                bar.update()
+            except BrokenProcessPool:
+                broken.append(futures[future])
+    for job in broken:
+        rows.append(_run_alone(job))
+        bar.update()
+    return rows
+
+
+def _run_alone(job: Job) -> dict:
+    with ProcessPoolExecutor(max_workers=1) as pool:
+        try:
+            return pool.submit(run_job, job).result()
+        except BrokenProcessPool:
+            return {
+                "controller": job.controller, "motion": job.motion, "seed": job.seed,
+                "tier": motion_tier(None, job.motion),
+                "error": "WorkerDied: the rollout's process ended without a result (killed, crashed or out of memory)",
+            }  # fmt: skip
+
+
 def run_bench(
     controllers: list[str],
     motions: list[str],
@@ -273,10 +305,7 @@ def run_bench(
             rows.append(run_job(job))
             bar.update()
     else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for future in as_completed([pool.submit(run_job, job) for job in jobs]):
-                rows.append(future.result())
-                bar.update()
+        rows = _run_pool(jobs, workers, bar)
     bar.close()
     wall = time.perf_counter() - start
     order = {(j.controller, j.motion, j.seed): i for i, j in enumerate(jobs)}
@@ -296,7 +325,9 @@ def run_bench(
         "wall_s": wall,
         "cpu": os.cpu_count(),
     }
-    (out / "results.json").write_text(json.dumps({"settings": settings, "rollouts": rows}, indent=1))
+    partial = out / "results.json.partial"  # written whole, then renamed: never half a file
+    partial.write_text(json.dumps({"settings": settings, "rollouts": rows}, indent=1))
+    partial.replace(out / "results.json")
     write_csv(table, out / "metrics.csv")
     md = markdown_table(table)
     (out / "metrics.md").write_text(f"Produced by `{command}` in {wall:.0f} s.\n\n" + md)

@@ -166,3 +166,43 @@ def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
     assert runner.env.rng.bit_generator.state == after["rng"]["env"]
     iterations = [int(r["iteration"]) for r in csv.DictReader(log.open())]
     assert iterations == list(range(1, after["iteration"] + 1))
+
+
+class _DiesAtOnce:
+    """A controller whose process dies at its first step (as a segfault or an OOM kill would)."""
+
+    name = "dies"
+
+    def reset(self, motion, state):
+        pass
+
+    def act(self, state, t):
+        import os
+
+        os._exit(13)
+
+
+def test_a_bench_worker_that_dies_is_an_error_row_and_the_others_complete(tmp_path, monkeypatch):
+    """With two worker processes, a controller that kills its process breaks the pool; its
+    row says the worker died, the rows of the healthy controller complete, and
+    results.json is whole."""
+    import json
+    import multiprocessing
+
+    import benchmarks.controllers as controllers
+    from benchmarks.bench import run_bench
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("the monkeypatched controller reaches the workers only through fork")
+    real = controllers.make_controller
+    monkeypatch.setattr(
+        controllers, "make_controller", lambda spec: _DiesAtOnce() if spec == "dies" else real(spec)
+    )
+    run_bench(["pd", "dies"], ["slow_squat"], seeds=2, out=tmp_path, workers=2, progress=False)
+    rows = json.loads((tmp_path / "results.json").read_text())["rollouts"]
+    assert [(r["controller"], r["seed"]) for r in rows] == [("pd", 0), ("pd", 1), ("dies", 0), ("dies", 1)]
+    died = [r for r in rows if r["controller"] == "dies"]
+    assert all(r["error"].startswith("WorkerDied") for r in died)
+    healthy = [r for r in rows if r["controller"] == "pd"]
+    assert all("error" not in r and r["frames"] > 1 for r in healthy)
+    assert not (tmp_path / "results.json.partial").exists()
