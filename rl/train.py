@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
-import json
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -25,6 +24,7 @@ import torch
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from rl import checkpoint
 from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
@@ -120,86 +120,18 @@ class Runner:
 
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
-        path = self.out / "model.pt"
-        partial = path.with_suffix(".pt.partial")  # written whole, then renamed: never half a checkpoint
-        torch.save(
-            {
-                "model": self.model.state_dict(),
-                "optimizer": self.ppo.optimizer.state_dict(),
-                "lr": self.ppo.lr,
-                "iteration": self.iteration,
-                "total_steps": self.total_steps,
-                "sigma": self.env.sigma.state_dict(),
-                "curricula": self.env.curricula.state_dict(),
-                "obs_dim": self.env.obs_dim,
-                "critic_dim": self.env.critic_dim,
-                "num_terms": self.env.num_terms,
-                "phase": self.phase,
-                "phase_iterations": self.phase_iterations,
-                "labels": self.dagger.total if self.dagger is not None else 0,
-                "config": json.dumps(asdict(self.config), default=str),
-                "base_qp": self._base_qp_record(),
-                "rng": self._rng_states(),
-            },
-            partial,
-        )
-        partial.replace(path)
-        return path
+        """``model.pt`` in the run folder (``rl.checkpoint``)."""
+        return checkpoint.save(self)
 
-    def _rng_states(self) -> dict:
-        """The random streams a resumed run continues (the env's where it runs in-process)."""
-        states = {"train": self.rng.bit_generator.state, "torch": torch.get_rng_state()}
-        env_rng = getattr(self.env, "rng", None)
-        if env_rng is not None:
-            states["env"] = env_rng.bit_generator.state
-        return states
-
-    def _set_rng_states(self, states: dict) -> None:
-        self.rng.bit_generator.state = states["train"]
-        torch.set_rng_state(states["torch"])
-        if "env" in states and getattr(self.env, "rng", None) is not None:
-            self.env.rng.bit_generator.state = states["env"]
+    def load(self, path: Path) -> None:
+        """Continue from a checkpoint (``rl.checkpoint``)."""
+        checkpoint.load(self, path)
 
     def close(self) -> None:
         """Stop the env's worker processes (a no-op for the in-process env)."""
         close = getattr(self.env, "close", None)
         if close is not None:
             close()
-
-    def _base_qp_record(self) -> str:
-        """The residual's base QP configuration, so evaluation rebuilds the same base."""
-        if not self.config.residual:
-            return ""
-        from wbc.config import qp_config_json
-
-        return qp_config_json(self.env.base_qp_config)
-
-    def load(self, path: Path) -> None:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-        self.model.load_state_dict(ckpt["model"])
-        self.ppo.optimizer.load_state_dict(ckpt["optimizer"])
-        self.ppo.lr = float(ckpt["lr"])
-        self.iteration, self.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
-        self.env.sigma.load_state_dict(ckpt["sigma"])
-        self.env.curricula.load_state_dict(ckpt["curricula"])
-        if "rng" in ckpt:
-            self._set_rng_states(ckpt["rng"])
-        self.phase = str(ckpt.get("phase", "ppo"))
-        self.phase_iterations = int(ckpt.get("phase_iterations", 0))
-        if self.config.teacher and self.phase != "dagger":
-            self.env.set_labelling(self.config.teacher_config.bc_coef > 0)
-            self.ppo.config = dataclasses.replace(
-                self.ppo.config, min_lr=self.config.teacher_config.ppo_min_lr
-            )
-        if self.dagger is not None:  # the aggregate itself is not saved: a resumed DAgger starts it anew
-            self.dagger.total = int(ckpt.get("labels", 0))
-            if self.learner is not None:  # the regression goes on from the saved (averaged) actor
-                self.learner.load_state_dict(self.model.actor.state_dict())
-        log = self.out / "progress.csv"
-        if log.exists():  # iterations after the checkpoint were lost with the kill: drop their rows
-            lines = log.read_text().splitlines(keepends=True)
-            kept = [lines[0]] + [r for r in lines[1:] if int(r.split(",", 1)[0]) <= self.iteration]
-            log.write_text("".join(kept))
 
     # ------------------------------------------------------------------ loop
     def collect(self, obs: np.ndarray, critic: np.ndarray):
@@ -318,7 +250,9 @@ class Runner:
 
         if self._eval_world is None:
             self._eval_world = World()
-        controller = PolicyController.from_model(self.model, asdict(self.config), self._base_qp_record())
+        controller = PolicyController.from_model(
+            self.model, asdict(self.config), checkpoint.base_qp_record(self)
+        )
         traj = rollout(controller, self.motion, seed=EVAL_SEED, world=self._eval_world, init_dof_noise=0.02)
         self.model.train()
         metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()

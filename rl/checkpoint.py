@@ -1,0 +1,101 @@
+"""Training checkpoints (``model.pt``): what a run writes and how ``--resume`` takes it up.
+
+Written to ``model.pt.partial`` and renamed, so a killed run never leaves half a file;
+loaded with ``torch.load(weights_only=True)``. A checkpoint holds the networks, the
+optimiser, the learning rate, the counters, sigma, the curricula, the teacher's phase,
+the random streams (trainer, env, torch) and, for a residual, its base QP's configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+
+if TYPE_CHECKING:
+    from rl.train import Runner
+
+
+def save(runner: Runner) -> Path:
+    path = runner.out / "model.pt"
+    partial = path.with_suffix(".pt.partial")  # written whole, then renamed: never half a checkpoint
+    torch.save(
+        {
+            "model": runner.model.state_dict(),
+            "optimizer": runner.ppo.optimizer.state_dict(),
+            "lr": runner.ppo.lr,
+            "iteration": runner.iteration,
+            "total_steps": runner.total_steps,
+            "sigma": runner.env.sigma.state_dict(),
+            "curricula": runner.env.curricula.state_dict(),
+            "obs_dim": runner.env.obs_dim,
+            "critic_dim": runner.env.critic_dim,
+            "num_terms": runner.env.num_terms,
+            "phase": runner.phase,
+            "phase_iterations": runner.phase_iterations,
+            "labels": runner.dagger.total if runner.dagger is not None else 0,
+            "config": json.dumps(asdict(runner.config), default=str),
+            "base_qp": base_qp_record(runner),
+            "rng": rng_states(runner),
+        },
+        partial,
+    )
+    partial.replace(path)
+    return path
+
+
+def rng_states(runner: Runner) -> dict:
+    """The random streams a resumed run continues (the env's where it runs in-process)."""
+    states = {"train": runner.rng.bit_generator.state, "torch": torch.get_rng_state()}
+    env_rng = getattr(runner.env, "rng", None)
+    if env_rng is not None:
+        states["env"] = env_rng.bit_generator.state
+    return states
+
+
+def set_rng_states(runner: Runner, states: dict) -> None:
+    runner.rng.bit_generator.state = states["train"]
+    torch.set_rng_state(states["torch"])
+    if "env" in states and getattr(runner.env, "rng", None) is not None:
+        runner.env.rng.bit_generator.state = states["env"]
+
+
+def base_qp_record(runner: Runner) -> str:
+    """The residual's base QP configuration, so evaluation rebuilds the same base."""
+    if not runner.config.residual:
+        return ""
+    from wbc.config import qp_config_json
+
+    return qp_config_json(runner.env.base_qp_config)
+
+
+def load(runner: Runner, path: Path) -> None:
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    runner.model.load_state_dict(ckpt["model"])
+    runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
+    runner.ppo.lr = float(ckpt["lr"])
+    runner.iteration, runner.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
+    runner.env.sigma.load_state_dict(ckpt["sigma"])
+    runner.env.curricula.load_state_dict(ckpt["curricula"])
+    if "rng" in ckpt:
+        set_rng_states(runner, ckpt["rng"])
+    runner.phase = str(ckpt.get("phase", "ppo"))
+    runner.phase_iterations = int(ckpt.get("phase_iterations", 0))
+    if runner.config.teacher and runner.phase != "dagger":
+        runner.env.set_labelling(runner.config.teacher_config.bc_coef > 0)
+        runner.ppo.config = dataclasses.replace(
+            runner.ppo.config, min_lr=runner.config.teacher_config.ppo_min_lr
+        )
+    if runner.dagger is not None:  # the aggregate itself is not saved: a resumed DAgger starts it anew
+        runner.dagger.total = int(ckpt.get("labels", 0))
+        if runner.learner is not None:  # the regression goes on from the saved (averaged) actor
+            runner.learner.load_state_dict(runner.model.actor.state_dict())
+    log = runner.out / "progress.csv"
+    if log.exists():  # iterations after the checkpoint were lost with the kill: drop their rows
+        lines = log.read_text().splitlines(keepends=True)
+        kept = [lines[0]] + [r for r in lines[1:] if int(r.split(",", 1)[0]) <= runner.iteration]
+        log.write_text("".join(kept))
