@@ -111,18 +111,10 @@ class _Problem:
         self.sole_depth = -float(soles[self.feet[0]][0, 2])
         self.dynamics = self.model.contact_rnea(self.feet, self.corners)
         q = ca.SX.sym("q", self.model.nq)
-        joints = self.model.placements_of_joints(q)
-        frames = robot.model.frames
-        bodies, feet = [], []
-        for name in cfg.metric_bodies:
-            frame = frames[robot.frame_id(name)]
-            rot, pos = joints[frame.parentJoint]
-            bodies.append((pos + ca.mtimes(rot, ca.DM(frame.placement.translation))).T)
-        for name, corners in zip(self.feet, self.corners, strict=True):
-            frame = frames[robot.frame_id(name)]
-            rot_j, pos_j = joints[frame.parentJoint]
-            rot = ca.mtimes(rot_j, ca.DM(frame.placement.rotation))
-            pos = pos_j + ca.mtimes(rot_j, ca.DM(frame.placement.translation))
+        poses = self.model.frame_poses(q, [*cfg.metric_bodies, *self.feet])
+        bodies = [pos.T for pos, _ in poses[: len(cfg.metric_bodies)]]
+        feet = []
+        for (pos, rot), corners in zip(poses[len(cfg.metric_bodies) :], self.corners, strict=True):
             world = [(pos + ca.mtimes(rot, ca.DM(c))).T for c in corners]
             feet.append(
                 ca.vertcat(
@@ -135,7 +127,7 @@ class _Problem:
         q_prev, q_next = ca.SX.sym("qp", self.model.nq), ca.SX.sym("qn", self.model.nq)
         f = ca.SX.sym("f", 3 * CORNERS * len(self.feet))
         dt = 1.0 / config.fps
-        v, a = finite_differences(q_prev, q, q_next, dt, self.model.nv)
+        v, a = finite_differences(q_prev, q, q_next, dt)
         tau = self.dynamics(q, v, a, f)
         self.node = ca.Function("node", [q_prev, q, q_next, f], [tau, v, a])
         self._solvers: dict[int, tuple] = {}
@@ -186,7 +178,7 @@ class _Problem:
         return self._solvers[n_frames]
 
 
-def finite_differences(q_prev, q, q_next, dt: float, nv: int):
+def finite_differences(q_prev, q, q_next, dt: float):
     """Pinocchio's ``v`` and ``a`` at the middle configuration from three consecutive ones:
     root linear velocity in the root's frame, angular velocity from the quaternion
     increments (body frame), joints by central differences."""

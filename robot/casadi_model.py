@@ -105,14 +105,22 @@ class CasadiModel:
             out.append((ca.mtimes(parent_rot, rot), parent_pos + ca.mtimes(parent_rot, pos)))
         return out
 
+    def frame_poses(self, q, names) -> list:
+        """World (position (3), rotation (3, 3)) of named Pinocchio frames (bodies) at ``q``,
+        from one pass over the joints."""
+        joints, frames = self.placements_of_joints(q), self.robot.model.frames
+        out = []
+        for name in names:
+            frame = frames[self.robot.frame_id(name)]
+            rot_j, pos_j = joints[frame.parentJoint]
+            out.append((pos_j + ca.mtimes(rot_j, ca.DM(frame.placement.translation)),
+                        ca.mtimes(rot_j, ca.DM(frame.placement.rotation))))  # fmt: skip
+        return out
+
     def frame_pose(self, name: str) -> ca.Function:
         """``q -> (position (3), rotation (3, 3))`` of a named Pinocchio frame (a body)."""
-        model = self.robot.model
-        frame = model.frames[self.robot.frame_id(name)]
         q = ca.SX.sym("q", self.nq)
-        rot_j, pos_j = self.placements_of_joints(q)[frame.parentJoint]
-        rot = ca.mtimes(rot_j, ca.DM(frame.placement.rotation))
-        pos = pos_j + ca.mtimes(rot_j, ca.DM(frame.placement.translation))
+        pos, rot = self.frame_poses(q, [name])[0]
         return ca.Function(f"pose_{name}", [q], [pos, rot], ["q"], ["pos", "rot"])
 
     def _rnea(self, q, v, a, contacts=None):

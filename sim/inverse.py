@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 
 from motion.format import RobotMotion
+from robot.support import world_corners
 from sim.world import World
 
 
@@ -42,9 +43,9 @@ def inverse_dynamics(
             mujoco.mj_inverse(model, data)
             generalized = data.qfrc_inverse.copy()
             for i, body in enumerate(feet):
-                rot, pos = data.xmat[body].reshape(3, 3), data.xpos[body]
-                for c, corner in enumerate(corners[i]):
-                    mujoco.mj_jac(model, data, jacp, None, corner @ rot.T + pos, body)
+                points = world_corners(corners[i], data.xpos[body], data.xmat[body].reshape(3, 3))
+                for c, point in enumerate(points):
+                    mujoco.mj_jac(model, data, jacp, None, point, body)
                     generalized -= jacp.T @ forces[t, i, c]
             root.append(generalized[:6])
             joints.append(generalized[world.dof_idx])
