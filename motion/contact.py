@@ -62,3 +62,18 @@ def stance_mask(
     slow = np.linalg.norm(vel, axis=-1) < max_speed
     low = foot_pos[..., 2] - sole_offset < max_height
     return _clean((slow & low).astype(int), min_run).astype(float)
+
+
+def reference_stance(
+    foot_pos: np.ndarray,
+    contact_mask: np.ndarray,
+    sole_offset: float,
+    fps: float,
+    max_speed: float,
+    max_height: float,
+) -> np.ndarray:
+    """Where a reference foot really stands (T, feet) bool: its contact mask is not 0 and
+    the foot is slow and low (``stance_mask``). Retargeted human clips mark steps and
+    shuffles as contact (PBHC's masks hold 0.5 for uncertain frames)."""
+    kinematic = stance_mask(foot_pos, sole_offset, fps, max_speed, max_height)
+    return (contact_mask > 0.0) & (kinematic > 0.5)

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import stance_mask
+from motion.contact import reference_stance
 from motion.format import RobotMotion
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
@@ -218,8 +218,9 @@ def reference_schedule(robot: RobotModel, motion: RobotMotion, config: OptimizeC
     feet = robot.config.feet_bodies
     pos = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, feet)
     sole = -support.sole_points(robot)[feet[0]][0, 2]
-    kinematic = stance_mask(pos, sole, motion.fps, config.stance_max_speed, config.stance_max_height)
-    return (motion.contact_mask > 0.0) & (kinematic > 0.5)
+    return reference_stance(
+        pos, motion.contact_mask, sole, motion.fps, config.stance_max_speed, config.stance_max_height
+    )
 
 
 def _intervals(stance: np.ndarray) -> list[tuple[int, int]]:

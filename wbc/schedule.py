@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from motion.contact import stance_mask
+from motion.contact import reference_stance
 from motion.feasibility import check_feasibility, infeasible_swings
 from motion.format import RobotMotion
 from robot.model import RobotModel
@@ -46,8 +46,10 @@ class ContactSchedule:
             return (motion.contact_mask >= 0.5).astype(float)
         feet = np.stack([ref.frames[f][0] for f in self.feet.frames], axis=1)
         sole = -self.feet.corners[0][0, 2]
-        kinematic = stance_mask(feet, sole, motion.fps, cfg.stance_max_speed, cfg.stance_max_height)
-        return ((motion.contact_mask > 0.0) & (kinematic > 0.5)).astype(float)
+        stance = reference_stance(
+            feet, motion.contact_mask, sole, motion.fps, cfg.stance_max_speed, cfg.stance_max_height
+        )
+        return stance.astype(float)
 
     def _infeasible_swings(self, motion: RobotMotion, robot: RobotModel) -> list[tuple[int, int, int]]:
         """``infeasible_swings`` on the reference's own ZMP (``motion.feasibility``)."""
