@@ -8,7 +8,9 @@ import sys
 USAGE = """usage: kungfubot COMMAND ...
 
 commands:
-  motion import SRC --out OUT.npz   convert a PBHC .pkl / retargeted .csv / .npz to a RobotMotion
+  motion import SRC --out OUT.npz   convert a PBHC/GMR .pkl, a retargeted .csv, a BeyondMimic .npz
+  motion export SRC --format F --out OUT
+                                    write a motion for another tool: gmr | beyondmimic | pbhc | csv
   motion info FILE                  frames, fps, duration, root and joint ranges, validation
   motion process SRC --out OUT.npz  human motion (BVH, SMPL/AMASS, GVHMR) through the pipeline to the G1
   motion plot FILE --out FIG.png    joint curves, contacts, CoM / ZMP track

@@ -172,7 +172,7 @@ def _swing_table(motion, config) -> str:
     torque = report.torque_ratio.max(axis=1)
     every = single_support_swings(schedule)
     skipped = set(controller.schedule.skipped_swings)
-    cut = config.skip_swing_share_zmp
+    cut = config.schedule.skip_swing_share_zmp
     lines = [
         f"{motion.name}: {len(every)} single-support swings, {len(skipped)} skipped",
         f"{'frames':>11} {'foot':>5} {'ZMP peak out':>13} {f'share > {1000 * cut:.0f} mm':>14} {'peak torque':>12}  skipped",

@@ -169,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     """``kungfubot motion``'s parser (its subcommands are listed by ``kungfubot --help``)."""
     parser = argparse.ArgumentParser(prog="kungfubot motion")
     sub = parser.add_subparsers(dest="command", required=True)
-    p_import = sub.add_parser("import", help="convert SRC (.pkl, .csv, .npz) to a RobotMotion file")
+    p_import = sub.add_parser(
+        "import", help="convert SRC (PBHC/GMR .pkl, .csv, our/BeyondMimic .npz) to a RobotMotion file"
+    )
     p_import.add_argument("src")
     p_import.add_argument("--out", required=True, type=Path, help="output .npz (or .csv / .pkl)")
     p_import.add_argument("--fps", type=float, help="resample to this rate")
@@ -177,6 +179,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed", type=float, help="play back this many times as fast (0.5: half speed, twice as long)"
     )
     p_import.add_argument("--frames", help="keep frames START:STOP (after resampling), e.g. 0:140")
+    p_export = sub.add_parser("export", help="write SRC in another tool's layout (--format)")
+    p_export.add_argument("src")
+    p_export.add_argument("--format", required=True, choices=("gmr", "beyondmimic", "pbhc", "csv", "npz"))
+    p_export.add_argument("--out", required=True, type=Path)
+    p_export.add_argument(
+        "--dof",
+        type=int,
+        choices=(23, 29),
+        help="joint columns of csv and gmr (default: 29 for gmr, 23 for csv)",
+    )
+    p_export.add_argument(
+        "--order", choices=("mjlab", "isaac"), default="mjlab", help="beyondmimic joint and body order"
+    )
+    p_export.add_argument("--fps", type=float, help="resample to this rate first")
     p_info = sub.add_parser("info", help="summary and validation of a motion file or built-in name")
     p_info.add_argument("file")
     p_proc = sub.add_parser(
@@ -270,6 +286,18 @@ def main(argv: list[str] | None = None) -> int:
                 motion = motion.slice(int(start or 0), int(stop) if stop else motion.num_frames)
             out = save_motion(motion, args.out)
             print(f"wrote {out}: {motion.num_frames} frames @ {motion.fps:g} fps")
+        elif args.command == "export":
+            motion = load_motion(args.src)
+            if args.fps:
+                motion = motion.resample(args.fps)
+            options = {"order": args.order} if args.format == "beyondmimic" else {}
+            if args.dof is not None:
+                if args.format not in ("csv", "gmr"):
+                    print(f"error: --dof applies to csv and gmr, not {args.format}", file=sys.stderr)
+                    return 1
+                options["dof"] = args.dof
+            out = save_motion(motion, args.out, format=args.format, **options)
+            print(f"wrote {out} ({args.format}): {motion.num_frames} frames @ {motion.fps:g} fps")
         elif args.command == "info":
             print(info(load_motion(args.file), args.file))
         elif args.command == "plot":

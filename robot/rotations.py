@@ -68,6 +68,16 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def from_matrix(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4), w >= 0, of rotation matrices (..., 3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.asarray(m, dtype=float)
+    xyzw = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
+    q = xyzw_to_wxyz(xyzw).reshape(*m.shape[:-2], 4)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
 def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     axis = np.asarray(axis, dtype=float)
     half = 0.5 * np.asarray(angle, dtype=float)[..., None]

@@ -121,3 +121,22 @@ def test_help_lists_every_command_and_each_listed_command_exists():
         with pytest.raises(SystemExit) as done:  # argparse's --help exits 0
             main([*command.split(), "--help"])
         assert done.value.code == 0, command
+
+
+def test_qp_probe_swing_table_marks_the_swings_the_schedule_skips(shared_data):
+    """``qp_probe --swings`` lists every single-support swing of the reference and marks the
+    ones the QP's schedule keeps down: Horse-stance_pose's second step (its ZMP ~0.65 m
+    outside the standing foot) is skipped, its first (~0.19 m) is taken."""
+    from benchmarks.qp_probe import _swing_table
+    from motion.io import load_motion
+    from wbc.config import qp_config
+
+    table = _swing_table(load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl"), qp_config())
+    header, _, *rows = table.splitlines()
+    assert header.endswith("2 single-support swings, 1 skipped")
+    assert [row.split()[-1] == "yes" for row in rows] == [False, True]
+    never = _swing_table(
+        load_motion(shared_data / "pbhc_motions" / "Horse-stance_pose.pkl"),
+        qp_config(skip_swing_zmp=0.0, skip_swing_share=0.0),
+    )
+    assert never.splitlines()[0].endswith("2 single-support swings, 0 skipped")

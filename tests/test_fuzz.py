@@ -6,7 +6,9 @@ payload runs. Valid generated motions survive a write/read round trip unchanged.
 default run tries 100 cases per reader; ``pytest -m slow`` runs the 1,000-case campaign.
 """
 
+import functools
 import io
+import tempfile
 import zipfile
 from collections import Counter
 from pathlib import Path
@@ -185,6 +187,55 @@ def test_pbhc_reader_never_runs_a_payload(tmp_path, payload):
     assert not (tmp_path / "pwned").exists()
 
 
+@QUICK
+@given(**DAMAGE, layout=st.sampled_from(["gmr", "beyondmimic"]))
+def test_gmr_and_beyondmimic_readers_refuse_or_load_damaged_files(tmp_path, cut, flip, byte, layout):
+    suffix = ".pkl" if layout == "gmr" else ".npz"
+    path = save_motion(BASE, tmp_path / f"valid{suffix}", format=layout)
+    _refused_or_valid(
+        _write(tmp_path, f"fuzz_{layout}{suffix}", _damaged(path.read_bytes(), cut, flip, byte))
+    )
+
+
+@functools.cache
+def _beyondmimic_base() -> dict:
+    with tempfile.TemporaryDirectory() as folder:
+        path = save_motion(BASE, Path(folder) / "base.npz", format="beyondmimic")
+        with np.load(path) as f:
+            return dict(f)
+
+
+@st.composite
+def beyondmimic_fields(draw):
+    """BeyondMimic arrays with one field dropped, cut short, retyped, poisoned or scaled."""
+    arrays = {k: v.copy() for k, v in _beyondmimic_base().items()}
+    key = draw(st.sampled_from(sorted(arrays)))
+    change = draw(st.sampled_from(["drop", "reshape", "text", "nan", "scale", "empty"]))
+    value = arrays[key]
+    if change == "drop":
+        arrays.pop(key)
+    elif change == "reshape" and value.size > 1:
+        arrays[key] = value.reshape(-1)[: value.size - 1]
+    elif change == "text":
+        arrays[key] = np.array(["x"] * max(1, value.size))
+    elif change == "nan" and value.dtype.kind == "f":
+        flat = value.reshape(-1)
+        flat[draw(st.integers(0, flat.size - 1))] = np.nan
+    elif change == "scale" and value.dtype.kind == "f":
+        arrays[key] = value * draw(st.floats(-10, 10))
+    elif change == "empty":
+        arrays[key] = value[:0]
+    return arrays
+
+
+@QUICK
+@given(arrays=beyondmimic_fields())
+def test_beyondmimic_reader_refuses_or_loads_mutated_fields(tmp_path, arrays):
+    path = tmp_path / "bm.npz"
+    np.savez(path, **arrays)
+    _refused_or_valid(path)
+
+
 # --------------------------------------------------------------------- round trips
 @st.composite
 def valid_motions(draw):
@@ -206,9 +257,17 @@ def valid_motions(draw):
 
 
 @QUICK
-@given(motion=valid_motions(), suffix=st.sampled_from([".npz", ".pkl"]))
-def test_valid_motions_round_trip_losslessly(tmp_path, motion, suffix):
-    back = load_motion(save_motion(motion, tmp_path / f"m{suffix}"))
+@given(
+    motion=valid_motions(),
+    layout=st.sampled_from([(".npz", None), (".pkl", None), (".pkl", "gmr"), (".npz", "beyondmimic")]),
+)
+def test_valid_motions_round_trip_losslessly(tmp_path, motion, layout):
+    suffix, form = layout
+    back = load_motion(save_motion(motion, tmp_path / f"m{suffix}", format=form))
+    if form == "beyondmimic":  # float32, as BeyondMimic stores it
+        np.testing.assert_allclose(back.dof_pos, motion.dof_pos, atol=1e-6)
+        np.testing.assert_allclose(back.root_pos, motion.root_pos, atol=1e-6)
+        return
     assert back.fps == motion.fps and back.num_frames == motion.num_frames
     np.testing.assert_allclose(back.root_pos, motion.root_pos, atol=1e-12)
     np.testing.assert_allclose(np.abs(np.sum(back.root_quat * motion.root_quat, axis=1)), 1.0, atol=1e-9)
@@ -220,6 +279,22 @@ def test_valid_motions_round_trip_losslessly(tmp_path, motion, suffix):
 @given(arrays=npz_fields())
 def test_npz_campaign(tmp_path, arrays):
     _check_npz(tmp_path, arrays)
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(**DAMAGE, layout=st.sampled_from(["gmr", "beyondmimic"]))
+def test_gmr_and_beyondmimic_campaign(tmp_path, cut, flip, byte, layout):
+    test_gmr_and_beyondmimic_readers_refuse_or_load_damaged_files.hypothesis.inner_test(
+        tmp_path, cut, flip, byte, layout
+    )
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(arrays=beyondmimic_fields())
+def test_beyondmimic_fields_campaign(tmp_path, arrays):
+    test_beyondmimic_reader_refuses_or_loads_mutated_fields.hypothesis.inner_test(tmp_path, arrays)
 
 
 @pytest.mark.slow

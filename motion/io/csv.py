@@ -23,7 +23,14 @@ from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
 from robot import rotations
 from robot.config import load_robot_config
 
-__all__ = ["G1_29DOF_JOINT_NAMES", "ROOT_COLUMNS", "read_csv", "write_csv"]
+__all__ = [
+    "G1_29DOF_JOINT_NAMES",
+    "ROOT_COLUMNS",
+    "expand_23_to_29",
+    "indices_29_to_23",
+    "read_csv",
+    "write_csv",
+]
 
 ROOT_COLUMNS = ("root_x", "root_y", "root_z", "root_qx", "root_qy", "root_qz", "root_qw")
 
@@ -47,10 +54,17 @@ def _column_names(num_dof: int) -> tuple[str, ...]:
     return ROOT_COLUMNS + tuple(joints)
 
 
-def _indices_29_to_23() -> np.ndarray:
+def indices_29_to_23() -> np.ndarray:
     """Positions of our 23 joints inside a 29-DoF row's joint block."""
     names = load_robot_config().joint_names
     return np.array([G1_29DOF_JOINT_NAMES.index(n) for n in names])
+
+
+def expand_23_to_29(joints: np.ndarray) -> np.ndarray:
+    """(T, 23) joints in our order -> (T, 29) in the G1's full order, the wrists at 0."""
+    full = np.zeros((len(joints), 29))
+    full[:, indices_29_to_23()] = joints
+    return full
 
 
 def read_csv(
@@ -123,7 +137,7 @@ def read_csv(
     dof = data[:, 7:]
     meta: dict = {"source_format": "csv", "csv_dof": num_dof}
     if num_dof == 29:
-        dof = dof[:, _indices_29_to_23()]
+        dof = dof[:, indices_29_to_23()]
     if contact_mask is None:
         contact = np.zeros((len(data), 2))
         meta["contact_mask"] = "none"
@@ -155,9 +169,7 @@ def write_csv(motion: RobotMotion, path: str | Path, dof: int = 23) -> Path:
     motion.validate(str(path))
     joints = np.asarray(motion.dof_pos, dtype=np.float64)
     if dof == 29:
-        full = np.zeros((motion.num_frames, 29))
-        full[:, _indices_29_to_23()] = joints
-        joints = full
+        joints = expand_23_to_29(joints)
     data = np.concatenate(
         [
             np.asarray(motion.root_pos, dtype=np.float64),
