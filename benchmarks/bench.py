@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from robot.config import assets_dir
+from robot.config import assets_dir, robot_name
 
 METRICS = ("elr", "E_g_mpbpe_mm", "E_mpbpe_mm", "E_mpjpe_mrad", "E_mpjve", "E_mpbve", "E_mpbae", "E_contact")
 HEADERS = {
@@ -314,6 +314,7 @@ def run_bench(
     out.mkdir(parents=True, exist_ok=True)
     settings = {
         "command": command,
+        "robot": robot_name(),
         "controllers": controllers,
         "motions": motions,
         "seeds": seeds,

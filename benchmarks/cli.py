@@ -5,7 +5,10 @@ from __future__ import annotations
 import os
 import sys
 
-USAGE = """usage: kungfubot COMMAND ...
+USAGE = """usage: kungfubot COMMAND ... [--robot g1|g1_29dof]
+
+--robot NAME, on any command, picks the robot: g1 (23 DoF, wrists locked: PBHC's robot, the
+default) or g1_29dof (the wrists actuated; assets/g1_29dof.toml).
 
 commands:
   motion import SRC --out OUT.npz   convert a PBHC/GMR .pkl, a retargeted .csv, a BeyondMimic .npz
@@ -39,12 +42,36 @@ commands:
 """
 
 
+def _take_robot(argv: list[str]) -> tuple[list[str], str]:
+    """``argv`` without its ``--robot NAME`` / ``--robot=NAME``, and NAME."""
+    out, robot, i = [], "", 0
+    while i < len(argv):
+        if argv[i] == "--robot":
+            robot = argv[i + 1] if i + 1 < len(argv) else ""
+            i += 2
+            continue
+        if argv[i].startswith("--robot="):
+            robot = argv[i].split("=", 1)[1]
+        else:
+            out.append(argv[i])
+        i += 1
+    return out, robot
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede importing mujoco
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(USAGE)
         return 0
+    if "--robot" in argv or any(a.startswith("--robot=") for a in argv):
+        argv, robot = _take_robot(argv)
+        from robot.config import ROBOTS, use_robot
+
+        if robot not in ROBOTS:
+            print(f"error: --robot {robot!r}: known robots are {', '.join(ROBOTS)}", file=sys.stderr)
+            return 2
+        use_robot(robot)  # before any model is built; worker processes inherit it
     command, rest = argv[0], argv[1:]
     if command == "motion" and rest[:1] == ["refine"]:
         from wbc.refine import main as refine_main  # needs the QP controller: above motion/

@@ -164,7 +164,7 @@ def measure_env(
     import torch
 
     from motion.io import load_motion
-    from rl.env import EnvConfig, TrackingEnv
+    from rl.env import EnvConfig, TrackingEnv, num_actions
     from rl.ppo import ActorCritic, PPOConfig
 
     torch.set_num_threads(1)  # as in training: one process per core (2 threads under load: 17x slower)
@@ -178,7 +178,7 @@ def measure_env(
         start = time.perf_counter()
         for _ in range(count):
             if actor is None:
-                actions = rng.normal(size=(num_envs, 23))
+                actions = rng.normal(size=(num_envs, num_actions()))
             else:
                 with torch.no_grad():
                     actions = actor.act_deterministic(torch.from_numpy(obs)).numpy()
@@ -198,7 +198,7 @@ def measure_env(
         return num_envs * steps / (time.perf_counter() - start)
 
     env = TrackingEnv(motion, EnvConfig(num_envs=num_envs))
-    model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
+    model = ActorCritic(env.obs_dim, env.critic_dim, num_actions(), env.num_terms, PPOConfig())
     residual = TrackingEnv(motion, EnvConfig(num_envs=num_envs, residual=True))
     runs = []
     for _ in range(repeats):

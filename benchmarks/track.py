@@ -14,6 +14,7 @@ from benchmarks.controllers import ControllerSpecError, make_controller
 from motion.format import MotionValidationError, RobotMotion
 from motion.io import load_motion
 from motion.metrics import METRIC_KEYS, tracking_metrics
+from robot.config import robot_name
 from sim.rollout import rollout
 
 UNITS = {
@@ -65,6 +66,7 @@ def track(
 
     return {
         "motion": motion_label or motion.name,
+        "robot": robot_name(),
         "scored_against": "the tracked motion" if score_against is None else score_against.name,
         "controller": controller_spec,
         "fps": motion.fps,

@@ -1,6 +1,7 @@
 """``RobotMotion``: the one reference-motion type every layer speaks, and its ``.npz`` file.
 
-A motion is a root trajectory plus 23 joint angles in the config's joint order. Velocities
+A motion is a root trajectory plus the active robot's joint angles in its config's order
+(23 for the wrist-locked G1; ``remap_joints`` moves a motion of the other G1 across). Velocities
 are derived (finite differences), never stored twice. Files are plain ``.npz`` (no pickle:
 ``np.load(..., allow_pickle=False)``) and every load is validated: a bad file gives one
 error naming the file, the field and the first offending frame.
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from robot import rotations
-from robot.config import load_robot_config
+from robot.config import ROBOTS, assets_dir, load_robot_config
 
 QUAT_NORM_TOL = 1e-3
 JOINT_LIMIT_TOL = 1e-3  # rad; retargeted data often sits on a limit up to rounding
@@ -43,7 +44,7 @@ class RobotMotion:
     """G1 reference motion.
 
     fps: frames per second (> 0); root_pos (T, 3) world pelvis position [m];
-    root_quat (T, 4) pelvis orientation, **wxyz**, unit; dof_pos (T, 23) joint angles [rad]
+    root_quat (T, 4) pelvis orientation, **wxyz**, unit; dof_pos (T, num_dof) joint angles [rad]
     in ``joint_names`` order; contact_mask (T, 2) left/right foot contact in [0, 1].
     """
 
@@ -153,15 +154,21 @@ class RobotMotion:
         fps = arrays["fps"]
         if fps.shape != ():
             raise MotionValidationError(f"{path}: field 'fps' must be a scalar, got shape {fps.shape}")
+        names = load_robot_config().joint_names
+        dof = arrays["dof_pos"].astype(float)
+        if "joint_names" in arrays:
+            stored = tuple(str(n) for n in np.atleast_1d(arrays["joint_names"]))
+            if dof.ndim == 2 and dof.shape[1] == len(stored):  # else validation names the shape
+                dof = remap_joints(dof, stored, names, str(path))
+            else:
+                names = stored
         motion = cls(
             fps=float(fps),
             root_pos=arrays["root_pos"].astype(float),
             root_quat=arrays["root_quat"].astype(float),
-            dof_pos=arrays["dof_pos"].astype(float),
+            dof_pos=dof,
             contact_mask=arrays["contact_mask"].astype(float),
-            joint_names=tuple(str(n) for n in arrays["joint_names"])
-            if "joint_names" in arrays
-            else load_robot_config().joint_names,
+            joint_names=names,
             name=str(arrays["name"]) if "name" in arrays else path.stem,
             meta=json.loads(str(arrays["meta"])) if "meta" in arrays else {},
         )
@@ -189,7 +196,10 @@ def validate_motion(m: RobotMotion, source: str = "<RobotMotion>") -> None:
         fail("fps", f"must be a finite number > 0, got {m.fps}")
     cfg = load_robot_config()
     if tuple(m.joint_names) != cfg.joint_names:
-        fail("joint_names", f"must be the G1's 23 joints in config order, got {list(m.joint_names)}")
+        fail(
+            "joint_names",
+            f"must be the robot's {cfg.num_dof} joints in config order, got {list(m.joint_names)}",
+        )
     n = len(m.root_pos) if np.ndim(m.root_pos) else 0
     if n < 1:
         fail("root_pos", "has no frames")
@@ -225,6 +235,41 @@ def validate_motion(m: RobotMotion, source: str = "<RobotMotion>") -> None:
             "contact_mask",
             f"frame {_first_bad_frame((m.contact_mask < 0) | (m.contact_mask > 1))}: values must lie in [0, 1]",
         )
+
+
+def remap_joints(
+    dof_pos: np.ndarray,
+    names: tuple[str, ...],
+    target: tuple[str, ...] | None = None,
+    source: str = "<motion>",
+    velocities: bool = False,
+) -> np.ndarray:
+    """(T, K) joint angles named ``names`` as (T, len(target)) in ``target``'s order
+    (default: the active robot's joints). Joints ``target`` lacks are dropped (a 29-DoF
+    motion on the wrist-locked G1); target joints the motion lacks must be joints the
+    wrist-locked G1 locks (its wrists), and take the active robot's default position for
+    them, or 0 (a 23-DoF motion on the 29-DoF G1; always 0 with ``velocities``).
+    MotionValidationError names any other missing joint."""
+    cfg = load_robot_config()
+    target = cfg.joint_names if target is None else tuple(target)
+    names = tuple(names)
+    if names == target:
+        return np.asarray(dof_pos, dtype=float)
+    lockable = set(load_robot_config(assets_dir() / ROBOTS["g1"]).locked_joints)
+    missing = [n for n in target if n not in names]
+    if set(missing) - lockable:
+        raise MotionValidationError(
+            f"{source}: field 'joint_names' lacks joints {sorted(set(missing) - lockable)} of the robot"
+        )
+    defaults = dict(zip(cfg.joint_names, cfg.default_dof_pos, strict=True))
+    dof_pos = np.asarray(dof_pos, dtype=float)
+    out = np.empty((len(dof_pos), len(target)))
+    for j, name in enumerate(target):
+        if name in names:
+            out[:, j] = dof_pos[:, names.index(name)]
+        else:
+            out[:, j] = 0.0 if velocities else defaults.get(name, 0.0)
+    return out
 
 
 def normalized_quat(q: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from motion.feasibility import check_feasibility
 from motion.format import RobotMotion
 from robot.model import default_robot
 
-GROUPS = (("legs", slice(0, 12)), ("waist", slice(12, 15)), ("arms", slice(15, 23)))
+GROUPS = (("legs", slice(0, 12)), ("waist", slice(12, 15)), ("arms", slice(15, None)))
 
 
 def plot_motion(motion: RobotMotion, out: Path) -> Path:

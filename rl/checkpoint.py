@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from robot.config import robot_name
+
 if TYPE_CHECKING:
     from rl.train import Runner
 
@@ -35,6 +37,7 @@ def save(runner: Runner) -> Path:
             "obs_dim": runner.env.obs_dim,
             "critic_dim": runner.env.critic_dim,
             "num_terms": runner.env.num_terms,
+            "robot": robot_name(),
             "phase": runner.phase,
             "phase_iterations": runner.phase_iterations,
             "labels": runner.dagger.total if runner.dagger is not None else 0,
@@ -74,7 +77,10 @@ def base_qp_record(runner: Runner) -> str:
 
 
 def load(runner: Runner, path: Path) -> None:
+    from rl.policy import check_robot
+
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    check_robot(str(ckpt.get("robot", "g1")), str(path))
     runner.model.load_state_dict(ckpt["model"])
     runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
     runner.ppo.lr = float(ckpt["lr"])

@@ -7,12 +7,13 @@ a random frame; an episode ends on a fall (PBHC's gravity rule), at the end of t
 (a time-out, bootstrapped), or when a body strays farther than ``theta`` from its
 reference (the termination curriculum).
 
-Actor observation (``actor_layout()``), per step, concatenated oldest history last:
-``[dof_pos - default (23), dof_vel x 0.05 (23), root_ang_vel (pelvis frame) x 0.25 (3),
-projected_gravity (3), last_action (23)]`` for the current step and the ``history - 1``
+Actor observation (``actor_layout()``; J = the robot's joints, 23 for the wrist-locked G1),
+per step, concatenated oldest history last:
+``[dof_pos - default (J), dof_vel x 0.05 (J), root_ang_vel (pelvis frame) x 0.25 (3),
+projected_gravity (3), last_action (J)]`` for the current step and the ``history - 1``
 previous ones (newest first), then the phase ``t / T`` (1). With ``actor_obs="reference"``
 the reference of the frame the action is scored against follows (``reference_observation``,
-BeyondMimic's command: its joint positions (23) and velocities x 0.05 (23), and its pelvis
+BeyondMimic's command: its joint positions (J) and velocities x 0.05 (J), and its pelvis
 pose in the robot's pelvis frame, position (3) and the rotation matrix's first two columns
 (6)). Critic observation: the actor observation, then the 24 reference body positions relative to the robot's pelvis in its
 heading frame (72), the root linear velocity in the pelvis frame (3) and the randomised
@@ -41,21 +42,39 @@ from sim.command import State
 from sim.randomization import DomainRandomization
 from sim.world import World, WorldConfig
 
-PROPRIO = 23 + 23 + 3 + 3 + 23
 ACTION_SCALE, ACTION_CLIP, RESIDUAL_SCALE = 0.25, 100.0, 0.05
-CRITIC_EXTRA = 72 + 3 + 8
-REFERENCE_OBS = 23 + 23 + 3 + 6
 ACTOR_OBS = ("pbhc", "reference")
 UPPER_BODIES = ("waist_yaw_link", "waist_roll_link", "torso_link")
 
 
+def num_actions() -> int:
+    """The policy's action size: one joint target per actuated joint of the active robot."""
+    return load_robot_config().num_dof
+
+
+def proprio_size() -> int:
+    """Floats of one step of proprioception (joints, joint velocities, angular velocity,
+    gravity, last action)."""
+    return 3 * num_actions() + 6
+
+
+def reference_obs_size() -> int:
+    return 2 * num_actions() + 9
+
+
+def critic_extra_size() -> int:
+    """The critic's privileged floats: reference bodies (3 each), root velocity, physics."""
+    return 3 * len(load_robot_config().metric_bodies) + 3 + 8
+
+
 def actor_layout(history: int = 5) -> list[tuple[str, int]]:
+    j = num_actions()
     terms = [
-        ("dof_pos", 23),
-        ("dof_vel", 23),
+        ("dof_pos", j),
+        ("dof_vel", j),
         ("root_ang_vel", 3),
         ("projected_gravity", 3),
-        ("last_action", 23),
+        ("last_action", j),
     ]
     out = []
     for h in range(history):
@@ -67,7 +86,8 @@ def actor_obs_layout(history: int = 5, actor_obs: str = "pbhc") -> list[tuple[st
     """Every named block of the actor observation, in order."""
     if actor_obs not in ACTOR_OBS:
         raise ValueError(f"actor_obs must be one of {ACTOR_OBS}, not {actor_obs!r}")
-    extra = [("ref_dof_pos", 23), ("ref_dof_vel", 23), ("ref_root_pos_local", 3), ("ref_root_rot6d", 6)]
+    j = num_actions()
+    extra = [("ref_dof_pos", j), ("ref_dof_vel", j), ("ref_root_pos_local", 3), ("ref_root_rot6d", 6)]
     return actor_layout(history) + (extra if actor_obs == "reference" else [])
 
 
@@ -79,7 +99,7 @@ def reference_observation(
     ref_dof_pos: np.ndarray,
     ref_dof_vel: np.ndarray,
 ) -> np.ndarray:
-    """(N, REFERENCE_OBS): the reference joints, and the reference pelvis pose seen from
+    """(N, reference_obs_size()): the reference joints, and the reference pelvis pose seen from
     the robot's pelvis (``R^T (p_ref - p)`` and the first two columns of ``R^T R_ref``)."""
     pos = rotations.rotate_inverse(root_quat, ref_root_pos - root_pos)
     rel = rotations.multiply(rotations.conjugate(root_quat), ref_root_quat)
@@ -108,7 +128,7 @@ class EnvConfig:
 def proprioception(
     state: State | BatchState, last_action: np.ndarray, default_dof_pos: np.ndarray
 ) -> np.ndarray:
-    """One step of the actor's proprioception (``PROPRIO`` floats, per world for a
+    """One step of the actor's proprioception (``proprio_size()`` floats, per world for a
     ``BatchState``; layout in the module doc)."""
     return np.concatenate(
         [
@@ -153,7 +173,7 @@ class TrackingEnv:
         self._precompute_reference()
         self.num_terms = len(R.TERM_NAMES)
         self.obs_dim = sum(size for _, size in actor_obs_layout(c.history, c.actor_obs))
-        self.critic_dim = self.obs_dim + CRITIC_EXTRA
+        self.critic_dim = self.obs_dim + critic_extra_size()
         self.sigma = R.AdaptiveSigma(fixed=c.sigma_fixed)
         self.curricula = R.Curricula.for_envs(c.num_envs)
         self.limits = {
@@ -165,10 +185,10 @@ class TrackingEnv:
         n = c.num_envs
         self.frame = np.zeros(n, dtype=int)
         self.episode_steps = np.zeros(n, dtype=int)
-        self.last_action = np.zeros((n, 23))
+        self.last_action = np.zeros((n, self.cfg.num_dof))
         self.air_time = np.zeros((n, 2))  # seconds since each foot last carried load
         self.last_contact = np.ones((n, 2), dtype=bool)
-        self.history = np.zeros((n, c.history, PROPRIO))
+        self.history = np.zeros((n, c.history, proprio_size()))
         self.batch_state: BatchState = self.batch.state()
         self.physical = np.array([list(wc.physical_parameters().values()) for wc in self.world_configs])
         self.qp = None
@@ -245,7 +265,7 @@ class TrackingEnv:
         return proprioception(self.batch_state, self.last_action, self.cfg.default_dof_pos)
 
     def _critic_extra(self) -> np.ndarray:
-        """(N, CRITIC_EXTRA): reference bodies in the robot's heading frame, pelvis-frame
+        """(N, critic_extra_size()): reference bodies in the robot's heading frame, pelvis-frame
         linear velocity, randomised physical parameters."""
         bs = self.batch_state
         root_pos, root_quat, lin_world = bs.root_pos, bs.root_quat, bs.root_lin_vel
@@ -291,7 +311,7 @@ class TrackingEnv:
         eagerly in its workers and needs to know."""
 
     def teacher_actions(self) -> np.ndarray:
-        """(N, 23): the QP's command at every world's current state, written as the action
+        """(N, J): the QP's command at every world's current state, written as the action
         whose PD target gives the QP's joint torque there (``rl.teacher.action_for_command``).
         Call it once before each ``step``: it advances the QPs' own state by one step."""
         from rl.teacher import action_for_command
@@ -299,7 +319,7 @@ class TrackingEnv:
         if not self.config.teacher:
             raise RuntimeError("teacher_actions needs EnvConfig(teacher=True)")
         bs, c = self.batch_state, self.config
-        labels = np.empty((c.num_envs, 23))
+        labels = np.empty((c.num_envs, self.cfg.num_dof))
         for i, qp in enumerate(self.qp):
             state = bs.state(i)
             command = qp.act(state, self.frame[i] * self.dt)

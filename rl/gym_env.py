@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from motion.format import RobotMotion
-from rl.env import EnvConfig, TrackingEnv
+from rl.env import EnvConfig, TrackingEnv, num_actions
 
 
 class TrackingGymEnv(gym.Env):
@@ -23,7 +23,7 @@ class TrackingGymEnv(gym.Env):
         self.env = TrackingEnv(motion, config)
         high = np.full(self.env.obs_dim, np.inf, dtype=np.float32)
         self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(23,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(num_actions(),), dtype=np.float32)
         self.action_gain = 4.0  # SB3 squashes to [-1, 1]; 4 x 0.25 = 1 rad of joint offset at most
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -42,6 +42,10 @@ class OnnxPolicy:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"ONNX policy not found: {path}")
+        from robot.config import robot_name
+
+        if robot_name() != "g1":
+            raise ValueError(f"{path}: PBHC's policies drive the 23-DoF G1 (--robot g1), not {robot_name()!r}")
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1

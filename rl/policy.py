@@ -12,15 +12,24 @@ from motion.format import RobotMotion
 from rl.env import (
     ACTION_CLIP,
     ACTION_SCALE,
-    PROPRIO,
-    REFERENCE_OBS,
     RESIDUAL_SCALE,
+    proprio_size,
     proprioception,
+    reference_obs_size,
     reference_observation,
 )
 from rl.ppo import ActorCritic, PPOConfig
-from robot.config import load_robot_config
+from robot.config import load_robot_config, robot_name
 from sim.command import Command, CommandError, State
+
+
+def check_robot(trained_on: str, source: str) -> None:
+    """A policy runs on the robot it was trained for (its observation and action sizes)."""
+    if trained_on != robot_name():
+        raise ValueError(
+            f"{source}: a policy for robot {trained_on!r}, the active robot is {robot_name()!r} "
+            f"(run with --robot {trained_on})"
+        )
 
 
 class PolicyController:
@@ -33,9 +42,14 @@ class PolicyController:
         if not path.is_file():
             raise FileNotFoundError(f"policy checkpoint not found: {path}")
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        check_robot(str(ckpt.get("robot", "g1")), str(path))  # checkpoints before the key: the 23-DoF G1
         train_config = json.loads(ckpt["config"])
         model = ActorCritic(
-            int(ckpt["obs_dim"]), int(ckpt["critic_dim"]), 23, int(ckpt["num_terms"]), PPOConfig()
+            int(ckpt["obs_dim"]),
+            int(ckpt["critic_dim"]),
+            load_robot_config().num_dof,
+            int(ckpt["num_terms"]),
+            PPOConfig(),
         )
         model.load_state_dict(ckpt["model"])
         self._setup(model, train_config, str(ckpt.get("base_qp", "")), residual)
@@ -54,8 +68,8 @@ class PolicyController:
         self.model.eval()
         self.residual = bool(train_config["residual"]) if residual is None else residual
         self.actor_obs = str(train_config.get("actor_obs", "pbhc"))
-        extra = REFERENCE_OBS if self.actor_obs == "reference" else 0
-        self.history = (int(model.obs_norm.mean.shape[0]) - 1 - extra) // PROPRIO
+        extra = reference_obs_size() if self.actor_obs == "reference" else 0
+        self.history = (int(model.obs_norm.mean.shape[0]) - 1 - extra) // proprio_size()
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
         self.base_qp = base_qp
@@ -75,7 +89,7 @@ class PolicyController:
     def reset(self, motion: RobotMotion, state: State) -> None:
         self.length = max(motion.duration, 1e-6)
         self.motion, self.ref_dof_vel = motion, motion.dof_vel
-        self.last_action = np.zeros(23)
+        self.last_action = np.zeros(len(self.default))
         self.buffer = np.tile(proprioception(state, self.last_action, self.default), (self.history, 1))
         if self.qp is not None:
             self.qp.reset(motion, state)
@@ -137,6 +151,7 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
             "sigma",
         )
     }
+    slim["robot"] = ckpt.get("robot", "g1")
     if ckpt.get("base_qp"):
         slim["base_qp"] = ckpt["base_qp"]
     out = Path(out)
@@ -155,6 +170,7 @@ class OnnxActorController(PolicyController):
 
         path = Path(path)
         layout = json.loads(path.with_suffix(".json").read_text())
+        check_robot(str(layout.get("robot", "g1")), str(path))
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
@@ -178,7 +194,8 @@ class OnnxActorController(PolicyController):
 
 def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
     """The deterministic actor (observation normalisation included) as ONNX, input
-    ``actor_obs`` (1, obs_dim), output ``action`` (1, 23), and ``out.json`` with its layout."""
+    ``actor_obs`` (1, obs_dim), output ``action`` (1, J) (the robot's joints), and
+    ``out.json`` with its layout."""
     from rl.env import actor_obs_layout
 
     controller = PolicyController(checkpoint)
@@ -204,6 +221,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
     )
     layout = {
         "format": "kungfubot",
+        "robot": robot_name(),
         "residual": controller.residual,
         "history": controller.history,
         "action_scale": ACTION_SCALE,

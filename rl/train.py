@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from rl import checkpoint
 from rl import rewards as R
-from rl.env import EnvConfig, TrackingEnv
+from rl.env import EnvConfig, TrackingEnv, num_actions
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
@@ -82,7 +82,7 @@ class Runner:
         else:
             self.env = TrackingEnv(motion, env_config)
         env = self.env
-        self.model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, config.ppo)
+        self.model = ActorCritic(env.obs_dim, env.critic_dim, num_actions(), env.num_terms, config.ppo)
         self.ppo = PPO(self.model, config.ppo)
         self.iteration, self.total_steps = 0, 0
         # "dagger" (cloning the teacher), "warmup" (PPO moving only the critic), "ppo"
@@ -92,7 +92,7 @@ class Runner:
         self.dagger = None
         if config.teacher:
             tc = config.teacher_config
-            self.dagger = DaggerDataset(env.obs_dim, 23, tc.capacity)
+            self.dagger = DaggerDataset(env.obs_dim, num_actions(), tc.capacity)
             # the regression moves a learner copy; the model's actor is its Polyak average
             self.learner = copy.deepcopy(self.model.actor) if tc.average > 0 else None
             learner = self.learner if self.learner is not None else self.model.actor

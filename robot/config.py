@@ -1,9 +1,18 @@
-"""Typed view of ``assets/g1.toml``: the robot's single source of truth."""
+"""Typed view of the robot's config (``assets/g1.toml``): its single source of truth.
+
+Two robots are known (``ROBOTS``): ``g1``, the 23-DoF G1 with its wrists locked (PBHC's
+robot, the default), and ``g1_29dof``, the same G1 with its six wrist joints actuated
+(``assets/g1_29dof.toml`` extends ``g1.toml``). The active robot is process-wide:
+``use_robot(name)`` (the CLI's ``--robot``) sets it in the environment variable
+``KUNGFUBOT_ROBOT``, so worker processes follow; ``load_robot_config()`` and
+``robot.model.default_robot()`` answer for it.
+"""
 
 from __future__ import annotations
 
 import functools
 import importlib.util
+import os
 import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -12,6 +21,24 @@ from pathlib import Path
 import numpy as np
 
 GRAVITY = 9.81  # [m/s^2], the one value every layer uses (MuJoCo's default; Pinocchio's is 9.81 too)
+
+ROBOTS = {"g1": "g1.toml", "g1_29dof": "g1_29dof.toml"}
+ROBOT_ENV = "KUNGFUBOT_ROBOT"
+
+
+def robot_name() -> str:
+    """The active robot (``ROBOTS``' key): ``KUNGFUBOT_ROBOT``, default ``g1``."""
+    name = os.environ.get(ROBOT_ENV, "g1") or "g1"
+    if name not in ROBOTS:
+        raise ValueError(f"{ROBOT_ENV}={name!r}: unknown robot; known: {', '.join(ROBOTS)}")
+    return name
+
+
+def use_robot(name: str) -> None:
+    """Make ``name`` the active robot of this process and of the processes it starts."""
+    if name not in ROBOTS:
+        raise ValueError(f"unknown robot {name!r}; known: {', '.join(ROBOTS)}")
+    os.environ[ROBOT_ENV] = name
 
 
 def assets_dir() -> Path:
@@ -52,7 +79,7 @@ class CollisionCapsule:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Joint order, PD gains, default pose, limits and metric bodies of the 23-DoF G1."""
+    """Joint order, PD gains, default pose, limits and metric bodies of a G1 (23 or 29 DoF)."""
 
     urdf_path: Path
     mesh_dir: Path
@@ -87,7 +114,7 @@ class RobotConfig:
         """The URDF with the locked joints turned into fixed joints.
 
         Both the Pinocchio and the MuJoCo model are built from this one string, so the
-        reduction to 23 DoF is the same in both (a fixed joint welds the child link,
+        reduction (23 DoF for the wrist-locked G1) is the same in both (a fixed joint welds the child link,
         its inertia merges into the parent).
         """
         root = ET.parse(self.urdf_path).getroot()
@@ -111,21 +138,48 @@ def _urdf_limits(urdf_path: Path, names: tuple[str, ...]) -> dict[str, np.ndarra
     out = {k: np.zeros(len(names)) for k in ("effort", "velocity", "lower", "upper")}
     for i, name in enumerate(names):
         if name not in by_name:
-            raise ValueError(f"{urdf_path}: joint {name!r} of assets/g1.toml is not in the URDF")
+            raise ValueError(f"{urdf_path}: joint {name!r} of the robot config is not in the URDF")
         limit = by_name[name].find("limit")
         for key in out:
             out[key][i] = float(limit.get(key))
     return out
 
 
+def load_robot_config(path: str | Path | None = None) -> RobotConfig:
+    """The active robot's config (``robot_name()``), or the one at ``path``, with the URDF
+    limits it defers to."""
+    return _load_config(str(path) if path else str(assets_dir() / ROBOTS[robot_name()]))
+
+
+def _read_toml(path: Path) -> dict:
+    """A config file; one that names ``extends = "BASE.toml"`` is the base with its own
+    tables' keys on top, and ``robot.added_joints`` appended to the base's joints."""
+    raw = tomllib.loads(path.read_text())
+    base_name = raw.pop("extends", None)
+    if base_name is None:
+        return raw
+    merged = _read_toml(path.parent / base_name)
+    for table, values in raw.items():
+        merged.setdefault(table, {}).update(values)
+    return merged
+
+
+def _urdf_joint_order(urdf_path: Path) -> list[str]:
+    return [j.get("name") for j in ET.parse(urdf_path).getroot().findall("joint")]
+
+
 @functools.cache
-def load_robot_config(path: str | None = None) -> RobotConfig:
-    """Read ``assets/g1.toml`` (or ``path``) and the URDF limits it defers to."""
-    cfg_path = Path(path) if path else assets_dir() / "g1.toml"
-    raw = tomllib.loads(cfg_path.read_text())
+def _load_config(path: str) -> RobotConfig:
+    cfg_path = Path(path)
+    raw = _read_toml(cfg_path)
     robot, sim = raw["robot"], raw["sim"]
     erd = example_robot_data_dir()
     urdf_path = erd / robot["urdf"]
+    rows = list(robot["joints"])
+    if robot.get("added_joints"):  # joints the base locks, actuated here: the URDF's order
+        order = _urdf_joint_order(urdf_path)
+        rows = sorted(rows + list(robot["added_joints"]), key=lambda row: order.index(row[0]))
+    robot["joints"] = rows
     names = tuple(row[0] for row in robot["joints"])
     limits = _urdf_limits(urdf_path, names)
     return RobotConfig(

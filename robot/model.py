@@ -1,6 +1,6 @@
-"""The G1's kinematic and dynamic model in Pinocchio, reduced to 23 DoF.
+"""The G1's kinematic and dynamic model in Pinocchio (23 DoF: the wrists locked; or 29).
 
-Built from example-robot-data's URDF with the wrist joints locked (``assets/g1.toml``),
+Built from example-robot-data's URDF with the config's locked joints fixed (``assets/g1.toml``),
 a free-flyer root on the pelvis, and the same rotor armature as the MuJoCo world.
 Conventions at this seam: root quaternions are wxyz (MuJoCo's), joint vectors follow
 the config's joint order, positions are in metres in the world frame.
@@ -13,7 +13,7 @@ import functools
 import numpy as np
 import pinocchio as pin
 
-from robot.config import RobotConfig, load_robot_config
+from robot.config import RobotConfig, load_robot_config, robot_name
 from robot.rotations import wxyz_to_xyzw
 
 
@@ -103,10 +103,15 @@ class RobotModel:
         return self.body_poses(root_pos, root_quat, dof_pos, bodies)[0]
 
 
-@functools.cache
 def default_robot() -> RobotModel:
-    """A shared RobotModel for callers that only read from it (FK, names, limits)."""
-    return RobotModel()
+    """A shared RobotModel of the active robot for callers that only read from it (FK,
+    names, limits)."""
+    return _shared_model(robot_name())
+
+
+@functools.cache
+def _shared_model(name: str) -> RobotModel:
+    return RobotModel(load_robot_config())
 
 
 def as_slice(index: np.ndarray) -> slice | np.ndarray:

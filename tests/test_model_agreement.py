@@ -1,16 +1,19 @@
-"""Pinocchio and MuJoCo are two independent builds of one robot: they must agree."""
+"""Pinocchio and MuJoCo are two independent builds of one robot: they must agree, for
+the 23-DoF G1 (wrists locked) and for the 29-DoF G1."""
 
 import numpy as np
 import pytest
 
 from robot import rotations
+from robot.config import ROBOTS, assets_dir, load_robot_config
 from robot.model import RobotModel
 from sim.world import World
 
 
-@pytest.fixture(scope="module")
-def models():
-    return RobotModel(), World()
+@pytest.fixture(scope="module", params=sorted(ROBOTS))
+def models(request):
+    config = load_robot_config(assets_dir() / ROBOTS[request.param])
+    return RobotModel(config), World(config)
 
 
 def test_total_mass_agrees_and_matches_urdf(models):
@@ -21,12 +24,23 @@ def test_total_mass_agrees_and_matches_urdf(models):
 
 def test_joint_order_and_dofs(models):
     robot, world = models
-    assert robot.model.nq == 30 and robot.model.nv == 29
-    assert world.model.nq == 30 and world.model.nv == 29
+    wrists = [n for n in robot.joint_names if "wrist" in n]
+    dof = {0: 23, 6: 29}[len(wrists)]
+    assert robot.model.nq == 7 + dof and robot.model.nv == 6 + dof
+    assert world.model.nq == 7 + dof and world.model.nv == 6 + dof and world.model.nu == dof
     names = [world.model.joint(int(world.model.dof_jntid[i])).name for i in world.dof_idx]
     assert tuple(names) == robot.joint_names
-    assert robot.joint_names[0] == "left_hip_pitch_joint" and robot.joint_names[-1] == "right_elbow_joint"
-    assert not any("wrist" in n for n in robot.joint_names)
+    last = "right_elbow_joint" if dof == 23 else "right_wrist_yaw_joint"
+    assert robot.joint_names[0] == "left_hip_pitch_joint" and robot.joint_names[-1] == last
+    locked = set(load_robot_config(assets_dir() / ROBOTS["g1"]).locked_joints)
+    assert set(wrists) == (set() if dof == 23 else locked)
+    # the 29-DoF G1's extra joints keep their URDF limits; the shared joints their gains
+    if dof == 29:
+        base = load_robot_config(assets_dir() / ROBOTS["g1"])
+        shared = [robot.joint_names.index(n) for n in base.joint_names]
+        np.testing.assert_array_equal(robot.config.kp[shared], base.kp)
+        np.testing.assert_array_equal(robot.config.dof_upper[shared], base.dof_upper)
+        assert robot.config.effort_limit[robot.joint_names.index("left_wrist_pitch_joint")] == 5.0
 
 
 def test_armature_is_shared(models):
@@ -49,6 +63,10 @@ def test_all_metric_bodies_agree_at_random_configurations(models):
         mj_pos = world.body_positions()
         pin_pos = robot.body_positions(root_pos, root_quat, dof)
         assert np.abs(mj_pos - pin_pos).max() <= 1e-9
+        # the hands hang off the wrists: they move with them on the 29-DoF G1
+        hands = cfg.hand_bodies
+        mj_hands = np.array([world.data.body(b).xpos for b in hands])
+        assert np.abs(mj_hands - robot.body_positions(root_pos, root_quat, dof, hands)).max() <= 1e-9
 
 
 def test_mass_matrix_agrees_including_armature(models):
@@ -69,7 +87,7 @@ def test_mass_matrix_agrees_including_armature(models):
     mass_pin = np.triu(mass_pin) + np.triu(mass_pin, 1).T
     # MuJoCo's free joint: linear velocity in world, angular in body; Pinocchio's both in body.
     rot = rotations.to_matrix(root_quat)
-    jac = np.eye(29)
+    jac = np.eye(world.model.nv)
     jac[:3, :3] = rot.T  # v_pin_lin = R^T v_mj_lin
     mass_mj_in_pin = np.linalg.inv(jac).T @ full @ np.linalg.inv(jac)
     order = np.r_[np.arange(6), world.dof_idx]

@@ -8,7 +8,7 @@ import torch
 
 from motion.io import load_motion
 from rl import rewards as R
-from rl.env import CRITIC_EXTRA, PROPRIO, EnvConfig, TrackingEnv, actor_layout
+from rl.env import EnvConfig, TrackingEnv, actor_layout, critic_extra_size, proprio_size
 from rl.ppo import gae
 
 
@@ -56,18 +56,18 @@ def test_observation_layout_matches_its_documentation(env):
     obs, critic = env.reset()
     layout = actor_layout(env.config.history)
     assert obs.shape == (2, sum(size for _, size in layout)) == (2, env.obs_dim)
-    assert critic.shape == (2, env.obs_dim + CRITIC_EXTRA)
+    assert critic.shape == (2, env.obs_dim + critic_extra_size())
     state = env.states[0]
     np.testing.assert_allclose(obs[0, :23], state.dof_pos - env.cfg.default_dof_pos, atol=1e-6)
     np.testing.assert_allclose(obs[0, 46:49], 0.25 * state.root_ang_vel_local, atol=1e-6)
     np.testing.assert_allclose(obs[0, 49:52], state.projected_gravity, atol=1e-6)
-    np.testing.assert_allclose(obs[0, PROPRIO : 2 * PROPRIO], obs[0, :PROPRIO])  # reset history = copies
+    np.testing.assert_allclose(obs[0, proprio_size() : 2 * proprio_size()], obs[0, :proprio_size()])  # reset history = copies
     assert obs[0, -1] == pytest.approx(env.frame[0] / (env.T - 1))
     action = np.full((2, 23), 0.1)
     obs2, _, rewards, dones, info = env.step(action)
     assert rewards.shape == (2, len(R.TERM_NAMES))
     np.testing.assert_allclose(obs2[0, 52:75], 0.1, atol=1e-6)  # last action
-    np.testing.assert_allclose(obs2[0, PROPRIO : 2 * PROPRIO], obs[0, :PROPRIO], atol=1e-6)  # shifted history
+    np.testing.assert_allclose(obs2[0, proprio_size() : 2 * proprio_size()], obs[0, :proprio_size()], atol=1e-6)  # shifted history
 
 
 def test_train_resume_and_track(tmp_path):

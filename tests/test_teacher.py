@@ -11,10 +11,10 @@ import torch
 from rl import rewards as R
 from rl.env import (
     ACTION_SCALE,
-    REFERENCE_OBS,
     EnvConfig,
     TrackingEnv,
     actor_obs_layout,
+    reference_obs_size,
     reference_observation,
 )
 from rl.teacher import DaggerDataset, action_for_command, command_torque, teacher_share
@@ -106,7 +106,7 @@ def test_reference_observation_is_zero_error_at_the_reference_and_rotates_with_t
     at_ref = reference_observation(
         np.array([1.0, 2.0, 0.8]), yaw, np.array([1.0, 2.0, 0.8]), yaw, dof, 2 * dof
     )
-    assert at_ref.shape == (REFERENCE_OBS,)
+    assert at_ref.shape == (reference_obs_size(),)
     np.testing.assert_allclose(at_ref[:23], dof)
     np.testing.assert_allclose(at_ref[23:46], 0.1 * dof)
     np.testing.assert_allclose(at_ref[46:49], 0.0, atol=1e-12)

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, read_npz
+from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, read_npz, remap_joints
 from motion.io.csv import G1_29DOF_JOINT_NAMES
 from motion.io.gmr import G1_BODIES, derived_contact_mask
 from robot import rotations
@@ -88,11 +88,8 @@ def write_beyondmimic(motion: RobotMotion, path: str | Path, order: str = "mjlab
     path = Path(path)
     motion.validate(str(path))
     joints, bodies = ORDERS[order]
-    ours = load_robot_config().joint_names
-    index = [joints.index(name) for name in ours]
-    joint_pos = np.zeros((motion.num_frames, 29))
-    joint_vel = np.zeros((motion.num_frames, 29))
-    joint_pos[:, index], joint_vel[:, index] = motion.dof_pos, motion.dof_vel
+    joint_pos = remap_joints(motion.dof_pos, motion.joint_names, joints)
+    joint_vel = remap_joints(motion.dof_vel, motion.joint_names, joints, velocities=True)
     pos, rot = default_robot().body_poses(motion.root_pos, motion.root_quat, motion.dof_pos, bodies)
     quat = rotations.from_matrix(rot)
     lin = np.gradient(pos, motion.dt, axis=0) if motion.num_frames > 1 else np.zeros_like(pos)
@@ -213,7 +210,7 @@ def read_beyondmimic(
         meta["beyondmimic_order"] = best
         if errors:
             meta["fk_error_mm"] = round(1000 * errors[best], 3)
-    dof = joint_pos[:, [joints.index(name) for name in cfg.joint_names]]
+    dof = remap_joints(joint_pos, joints, source=src)
     contact = arrays.get("contact_mask")
     if contact is not None:
         if contact.shape != (n, 2) or contact.dtype.kind not in "fiub":

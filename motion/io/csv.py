@@ -6,8 +6,9 @@ Layout: no header, one row per frame, comma-separated::
 
 with the root quaternion **xyzw** and K = 29 (the G1's full URDF order: left leg 6, right
 leg 6, waist 3, left arm shoulder pitch/roll/yaw, elbow, wrist roll/pitch/yaw, right arm
-likewise) or K = 23 (already in ``assets/g1.toml`` order). 29-DoF rows are mapped to our
-23 joints by dropping the 6 wrist joints.
+likewise) or K = 23 (the wrist-locked G1's order, ``assets/g1.toml``). Rows are mapped to
+the active robot's joints (``motion.format.remap_joints``): on the 23-DoF G1 the wrists
+of a 29-column row are dropped, on the 29-DoF G1 a 23-column row's wrists sit at 0.
 
 The files carry neither a frame rate (pass ``fps``; these datasets are 30 fps) nor foot
 contacts: ``read_csv`` sets ``contact_mask`` to zeros unless the caller supplies one.
@@ -19,18 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
+from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
+from motion.io.pbhc import pbhc_joint_names
 from robot import rotations
 from robot.config import load_robot_config
 
-__all__ = [
-    "G1_29DOF_JOINT_NAMES",
-    "ROOT_COLUMNS",
-    "expand_23_to_29",
-    "indices_29_to_23",
-    "read_csv",
-    "write_csv",
-]
+__all__ = ["G1_29DOF_JOINT_NAMES", "ROOT_COLUMNS", "joint_columns", "read_csv", "write_csv"]
 
 ROOT_COLUMNS = ("root_x", "root_y", "root_z", "root_qx", "root_qy", "root_qz", "root_qw")
 
@@ -49,22 +44,17 @@ G1_29DOF_JOINT_NAMES = (
 )  # fmt: skip
 
 
+def joint_columns(num_dof: int) -> tuple[str, ...]:
+    """The joints of a 29- or 23-column file (the G1's full order, or without its wrists)."""
+    if num_dof == 29:
+        return G1_29DOF_JOINT_NAMES
+    if num_dof == 23:
+        return pbhc_joint_names()
+    raise ValueError(f"a G1 file has 23 or 29 joint columns, not {num_dof}")
+
+
 def _column_names(num_dof: int) -> tuple[str, ...]:
-    joints = G1_29DOF_JOINT_NAMES if num_dof == 29 else load_robot_config().joint_names
-    return ROOT_COLUMNS + tuple(joints)
-
-
-def indices_29_to_23() -> np.ndarray:
-    """Positions of our 23 joints inside a 29-DoF row's joint block."""
-    names = load_robot_config().joint_names
-    return np.array([G1_29DOF_JOINT_NAMES.index(n) for n in names])
-
-
-def expand_23_to_29(joints: np.ndarray) -> np.ndarray:
-    """(T, 23) joints in our order -> (T, 29) in the G1's full order, the wrists at 0."""
-    full = np.zeros((len(joints), 29))
-    full[:, indices_29_to_23()] = joints
-    return full
+    return ROOT_COLUMNS + joint_columns(num_dof)
 
 
 def read_csv(
@@ -84,7 +74,7 @@ def read_csv(
     """
     path = Path(path)
     cfg = load_robot_config()
-    valid_widths = {len(ROOT_COLUMNS) + cfg.num_dof: cfg.num_dof, len(ROOT_COLUMNS) + 29: 29}
+    valid_widths = {len(ROOT_COLUMNS) + 23: 23, len(ROOT_COLUMNS) + 29: 29}
     rows: list[list[float]] = []
     width = None
     num_dof = None
@@ -105,7 +95,7 @@ def read_csv(
             if len(cells) not in valid_widths:
                 raise MotionValidationError(
                     f"{path}: row {line_no} (frame {frame}) has {len(cells)} columns; expected "
-                    f"{len(ROOT_COLUMNS) + cfg.num_dof} (root xyz, quat xyzw, 23 joints) or "
+                    f"{len(ROOT_COLUMNS) + 23} (root xyz, quat xyzw, 23 joints) or "
                     f"{len(ROOT_COLUMNS) + 29} (root xyz, quat xyzw, 29 G1 joints)"
                 )
             width = len(cells)
@@ -136,8 +126,7 @@ def read_csv(
         quat = quat / norm
     dof = data[:, 7:]
     meta: dict = {"source_format": "csv", "csv_dof": num_dof}
-    if num_dof == 29:
-        dof = dof[:, indices_29_to_23()]
+    dof = remap_joints(dof, joint_columns(num_dof), source=str(path))
     if contact_mask is None:
         contact = np.zeros((len(data), 2))
         meta["contact_mask"] = "none"
@@ -167,9 +156,7 @@ def write_csv(motion: RobotMotion, path: str | Path, dof: int = 23) -> Path:
         raise ValueError(f"dof must be 23 or 29, got {dof}")
     path = Path(path)
     motion.validate(str(path))
-    joints = np.asarray(motion.dof_pos, dtype=np.float64)
-    if dof == 29:
-        joints = expand_23_to_29(joints)
+    joints = remap_joints(motion.dof_pos, motion.joint_names, joint_columns(dof))
     data = np.concatenate(
         [
             np.asarray(motion.root_pos, dtype=np.float64),

@@ -13,8 +13,8 @@ Layout followed: GMR's ``scripts/smplx_to_robot.py`` and ``scripts/bvh_to_robot.
 * ``local_body_pos`` (T, B, 3) float32 or None: body positions in the pelvis frame;
 * ``link_body_list``: B body names, or None.
 
-Our reader takes 29 or 23 columns (29 are mapped to our 23 joints by dropping the
-wrists). GMR stores no foot contacts: the reader derives them with the paper's Eq. 2 on
+Our reader takes 29 or 23 columns and maps them to the active robot's joints
+(``motion.format.remap_joints``: the wrists dropped on the 23-DoF G1). GMR stores no foot contacts: the reader derives them with the paper's Eq. 2 on
 the ankles (``meta['contact_mask'] = 'derived (Eq. 2)'``) unless the file carries our
 extension key ``contact_mask`` (T, 2), which :func:`write_gmr` adds and GMR ignores.
 
@@ -31,8 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
-from motion.io.csv import expand_23_to_29, indices_29_to_23
+from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
+from motion.io.csv import joint_columns
 from motion.io.safe_pickle import safe_load_pickle
 from robot import rotations
 from robot.config import load_robot_config
@@ -117,7 +117,7 @@ def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
 
     root_pos = array("root_pos", (3,))
     root_rot = array("root_rot", (4,))
-    dof = array("dof_pos", (29, cfg.num_dof))
+    dof = array("dof_pos", (29, 23))
     n = len(root_pos)
     if n == 0:
         fail("root_pos", "has no frames")
@@ -125,8 +125,7 @@ def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
         if len(value) != n:
             fail(name, f"has {len(value)} frames, root_pos has {n}")
     meta: dict[str, Any] = {"source_format": "gmr", "gmr_dof": dof.shape[1]}
-    if dof.shape[1] == 29:
-        dof = dof[:, indices_29_to_23()]
+    dof = remap_joints(dof, joint_columns(dof.shape[1]), source=src)
     quat = rotations.xyzw_to_wxyz(root_rot)
     norm = np.linalg.norm(quat, axis=1, keepdims=True)
     if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
@@ -155,8 +154,8 @@ def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
 
 def write_gmr(motion: RobotMotion, path: str | Path, dof: int = 29) -> Path:
     """``motion`` as a GMR pickle (plain protocol-4 pickle of a dict of float64 arrays,
-    as GMR writes it): ``dof=29`` writes GMR's G1 order with the wrists at 0, ``dof=23``
-    our order. ``local_body_pos`` holds the 30 links of :data:`G1_BODIES` in the pelvis
+    as GMR writes it): ``dof=29`` writes GMR's G1 order (the wrists at 0 from the 23-DoF
+    G1), ``dof=23`` the wrist-locked G1's. ``local_body_pos`` holds the 30 links of :data:`G1_BODIES` in the pelvis
     frame (float32, as GMR's BVH path); ``contact_mask`` is our extension key."""
     from robot.model import default_robot
 
@@ -169,11 +168,12 @@ def write_gmr(motion: RobotMotion, path: str | Path, dof: int = 29) -> Path:
     local = default_robot().body_positions(
         np.zeros((n, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), joints, G1_BODIES
     )
+    written = remap_joints(joints, motion.joint_names, joint_columns(dof))
     data = {
         "fps": int(motion.fps) if float(motion.fps).is_integer() else float(motion.fps),
         "root_pos": np.asarray(motion.root_pos, dtype=np.float64).copy(),
         "root_rot": rotations.wxyz_to_xyzw(np.asarray(motion.root_quat, dtype=np.float64)),
-        "dof_pos": expand_23_to_29(joints) if dof == 29 else joints.copy(),
+        "dof_pos": written,
         "local_body_pos": local.astype(np.float32),
         "link_body_list": list(G1_BODIES),
         "contact_mask": np.asarray(motion.contact_mask, dtype=np.float64).copy(),

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion
+from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
 from motion.io.safe_pickle import SafeUnpickler, UnsafePickleError, safe_load_pickle
 from robot import rotations
-from robot.config import load_robot_config
+from robot.config import ROBOTS, assets_dir, load_robot_config
 
 __all__ = [
     "UnsafePickleError",
@@ -43,6 +43,12 @@ NUM_AUGMENT_JOINTS = 3  # PBHC's pose_aa: root + 23 joints + 3 extended links (z
 # ------------------------------------------------------------------------------------------
 # PBHC layout
 # ------------------------------------------------------------------------------------------
+
+
+def pbhc_joint_names() -> tuple[str, ...]:
+    """PBHC's ``dof`` columns: the wrist-locked G1's 23 joints (``assets/g1.toml``), whatever
+    robot is active."""
+    return load_robot_config(assets_dir() / ROBOTS["g1"]).joint_names
 
 
 def _plain_value(value: Any) -> np.ndarray | float | Any:
@@ -114,7 +120,8 @@ def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool 
         fail("fps", f"must be a number, got {type(fps).__name__}")
     arrays: dict[str, np.ndarray] = {}
     n = None
-    widths = {"root_trans_offset": 3, "root_rot": 4, "dof": cfg.num_dof, "contact_mask": 2}
+    pbhc_joints = pbhc_joint_names()
+    widths = {"root_trans_offset": 3, "root_rot": 4, "dof": len(pbhc_joints), "contact_mask": 2}
     for name, width in widths.items():
         if name not in fields:
             continue
@@ -134,7 +141,7 @@ def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool 
     norm = np.linalg.norm(quat, axis=1, keepdims=True)
     if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
         quat = quat / norm
-    dof = arrays["dof"]
+    dof = remap_joints(arrays["dof"], pbhc_joints, source=src)
     if clip_to_limits:
         clipped = np.clip(dof, cfg.dof_lower, cfg.dof_upper)
         meta["clipped_max_rad"] = float(np.max(np.abs(clipped - dof), initial=0.0))
@@ -164,7 +171,7 @@ def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool 
 
 
 def _joint_axes() -> np.ndarray:
-    """(23, 3) joint axes from the URDF, in config order."""
+    """(23, 3) joint axes from the URDF, in PBHC's joint order."""
     cfg = load_robot_config()
     root = ET.parse(cfg.urdf_path).getroot()
     axes = {}
@@ -172,13 +179,17 @@ def _joint_axes() -> np.ndarray:
         axis = joint.find("axis")
         if axis is not None:
             axes[joint.get("name")] = [float(v) for v in axis.get("xyz").split()]
-    return np.array([axes[name] for name in cfg.joint_names], dtype=float)
+    return np.array([axes[name] for name in pbhc_joint_names()], dtype=float)
+
+
+def _pbhc_dof(motion: RobotMotion) -> np.ndarray:
+    return remap_joints(motion.dof_pos, motion.joint_names, pbhc_joint_names())
 
 
 def pose_aa_from_motion(motion: RobotMotion) -> np.ndarray:
     """PBHC's ``pose_aa`` (T, 27, 3): root rotation vector, joint axis * angle, 3 zero links."""
     root = rotations.log(motion.root_quat)[:, None, :]
-    joints = motion.dof_pos[:, :, None] * _joint_axes()[None]
+    joints = _pbhc_dof(motion)[:, :, None] * _joint_axes()[None]
     extra = np.zeros((motion.num_frames, NUM_AUGMENT_JOINTS, 3))
     return np.concatenate([root, joints, extra], axis=1)
 
@@ -205,7 +216,7 @@ def write_pbhc(
     fields: dict[str, Any] = {
         "root_trans_offset": np.ascontiguousarray(motion.root_pos, dtype=np.float64),
         "pose_aa": pose_aa_from_motion(motion),
-        "dof": np.ascontiguousarray(motion.dof_pos, dtype=np.float64),
+        "dof": np.ascontiguousarray(_pbhc_dof(motion), dtype=np.float64),  # 23: PBHC's robot
         "root_rot": np.ascontiguousarray(rotations.wxyz_to_xyzw(motion.root_quat), dtype=np.float64),
         "contact_mask": np.ascontiguousarray(motion.contact_mask, dtype=np.float64),
     }
