@@ -45,7 +45,9 @@ class OnnxPolicy:
         from robot.config import robot_name
 
         if robot_name() != "g1":
-            raise ValueError(f"{path}: PBHC's policies drive the 23-DoF G1 (--robot g1), not {robot_name()!r}")
+            raise ValueError(
+                f"{path}: PBHC's policies drive the 23-DoF G1 (--robot g1), not {robot_name()!r}"
+            )
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1

@@ -61,13 +61,17 @@ def test_observation_layout_matches_its_documentation(env):
     np.testing.assert_allclose(obs[0, :23], state.dof_pos - env.cfg.default_dof_pos, atol=1e-6)
     np.testing.assert_allclose(obs[0, 46:49], 0.25 * state.root_ang_vel_local, atol=1e-6)
     np.testing.assert_allclose(obs[0, 49:52], state.projected_gravity, atol=1e-6)
-    np.testing.assert_allclose(obs[0, proprio_size() : 2 * proprio_size()], obs[0, :proprio_size()])  # reset history = copies
+    np.testing.assert_allclose(
+        obs[0, proprio_size() : 2 * proprio_size()], obs[0, : proprio_size()]
+    )  # reset history = copies
     assert obs[0, -1] == pytest.approx(env.frame[0] / (env.T - 1))
     action = np.full((2, 23), 0.1)
     obs2, _, rewards, dones, info = env.step(action)
     assert rewards.shape == (2, len(R.TERM_NAMES))
     np.testing.assert_allclose(obs2[0, 52:75], 0.1, atol=1e-6)  # last action
-    np.testing.assert_allclose(obs2[0, proprio_size() : 2 * proprio_size()], obs[0, :proprio_size()], atol=1e-6)  # shifted history
+    np.testing.assert_allclose(
+        obs2[0, proprio_size() : 2 * proprio_size()], obs[0, : proprio_size()], atol=1e-6
+    )  # shifted history
 
 
 def test_train_resume_and_track(tmp_path):
