@@ -56,6 +56,11 @@ class Job:
     dr: bool
     pushes: bool
     score_frames: int | None = None  # score only the first N reference frames of the whole-clip rollout
+    push_velocity: float = 0.1  # PBHC's push: a 0.1 m/s velocity kick ...
+    push_interval: tuple[float, float] = (5.0, 10.0)  # ... every 5-10 s
+
+
+RECOVERY_S = 1.0  # a push is survived when no fall follows within this long after it ends
 
 
 def default_controllers() -> list[str]:
@@ -104,9 +109,12 @@ def run_job(job: Job) -> dict:
         row["tier"] = motion_tier(motion, job.motion)
         rng = np.random.default_rng(10_000 + job.seed)
         if job.dr:
-            world_config = DomainRandomization(pushes=job.pushes).sample(rng, motion.duration)
+            randomisation = DomainRandomization(
+                pushes=job.pushes, push_velocity=job.push_velocity, push_interval=job.push_interval
+            )
+            world_config = randomisation.sample(rng, motion.duration)
         elif job.pushes:
-            world_config = pushes_only(rng, motion.duration)
+            world_config = pushes_only(rng, motion.duration, job.push_velocity, job.push_interval)
         else:
             world_config = WorldConfig()
         controller = make_controller(job.controller)
@@ -129,6 +137,10 @@ def run_job(job: Job) -> dict:
             wall_s=time.perf_counter() - start,
             physical_parameters=world_config.physical_parameters(),
         )
+        if job.pushes:
+            row["pushes"] = push_outcomes(
+                world_config.pushes, traj.fell, traj.achieved.num_frames / motion.fps
+            )
         if traj.error:  # a bad command ended it: an error row, with the frames before it scored
             row["error"] = f"CommandError: {traj.error}"
     except Exception as exc:  # noqa: BLE001 -- reported as an error row, never dropped
@@ -137,6 +149,59 @@ def run_job(job: Job) -> dict:
         row["error"] = f"{type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=3)
     return row
+
+
+def push_outcomes(pushes, fell: bool, end_s: float) -> list[dict]:
+    """Each push that started before the rollout ended, and whether the robot was still up
+    ``RECOVERY_S`` after it ended (or at the clip's end, if that comes first)."""
+    out = []
+    for push in pushes:
+        if push.start >= end_s:
+            continue
+        survived = not fell or end_s > push.start + push.duration + RECOVERY_S
+        out.append({"start_s": push.start, "force_n": list(push.force), "survived": bool(survived)})
+    return out
+
+
+def push_table(rows: list[dict]) -> list[dict]:
+    """Per controller x motion: pushes received, pushes survived, survival rate."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        if "pushes" in r:
+            groups.setdefault((r["controller"], r["motion"]), []).append(r)
+    table = []
+    for (controller, motion), runs in groups.items():
+        outcomes = [p for r in runs for p in r["pushes"]]
+        survived = sum(p["survived"] for p in outcomes)
+        table.append(
+            {
+                "controller": controller,
+                "motion": motion,
+                "rollouts": len(runs),
+                "pushes": len(outcomes),
+                "survived": survived,
+                "survival": survived / len(outcomes) if outcomes else float("nan"),
+                "elr_mean": float(np.mean([r["elr"] for r in runs])),
+            }
+        )
+    return table
+
+
+def push_markdown(table: list[dict], velocity: float, interval: tuple[float, float]) -> str:
+    lines = [
+        f"Pushes: {velocity:g} m/s velocity kicks to the pelvis (a {0.1:g} s force, random direction) "
+        f"every {interval[0]:g}-{interval[1]:g} s; survived: no fall within {RECOVERY_S:g} s after the push.",
+        "",
+        "| motion | controller | rollouts | pushes | survived | survival | ELR |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for e in sorted(table, key=lambda e: (Path(e["motion"]).stem, e["controller"])):
+        controller = e["controller"] if len(e["controller"]) < 48 else "…" + e["controller"][-45:]
+        lines.append(
+            f"| {Path(e['motion']).stem} | {controller} | {e['rollouts']} | {e['pushes']} | {e['survived']} "
+            f"| {e['survival']:.2f} | {e['elr_mean']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def aggregate(rows: list[dict]) -> list[dict]:
@@ -290,9 +355,11 @@ def run_bench(
     command: str = "",
     progress: bool = True,
     score_frames: int | None = None,
+    push_velocity: float = 0.1,
+    push_interval: tuple[float, float] = (5.0, 10.0),
 ) -> list[dict]:
     jobs = [
-        Job(c, m, s, init_noise, dr, pushes, score_frames)
+        Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval))
         for m in motions
         for c in controllers
         for s in range(seeds)
@@ -322,6 +389,8 @@ def run_bench(
         "init_noise": init_noise,
         "domain_randomization": dr,
         "pushes": pushes,
+        "push_velocity": push_velocity,
+        "push_interval": list(push_interval),
         "score_frames": score_frames,
         "wall_s": wall,
         "cpu": os.cpu_count(),
@@ -333,6 +402,11 @@ def run_bench(
     md = markdown_table(table)
     (out / "metrics.md").write_text(f"Produced by `{command}` in {wall:.0f} s.\n\n" + md)
     summary_plot(table, out / "summary.png")
+    if pushes:
+        survival = push_markdown(push_table(rows), push_velocity, push_interval)
+        (out / "push_recovery.md").write_text(f"Produced by `{command}`.\n\n" + survival)
+        if progress:
+            print(survival)
     return table
 
 
@@ -351,7 +425,14 @@ def main(argv: list[str] | None = None) -> int:
         "--init-noise", type=float, default=0.02, help="initial joint perturbation [rad], per seed"
     )
     parser.add_argument("--dr", action="store_true", help="domain randomisation on (PBHC Table 7 ranges)")
-    parser.add_argument("--pushes", action="store_true", help="random pushes (0.1 m/s every 5-10 s)")
+    parser.add_argument(
+        "--pushes", action="store_true", help="random pushes (PBHC's: 0.1 m/s every 5-10 s); push_recovery.md"
+    )
+    parser.add_argument("--push-velocity", type=float, default=0.1, help="with --pushes: the kick [m/s]")
+    parser.add_argument(
+        "--push-interval", type=float, nargs=2, default=(5.0, 10.0), metavar=("MIN", "MAX"),
+        help="with --pushes: seconds between pushes (the first comes after one interval)",
+    )  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     parser.add_argument(
@@ -387,6 +468,8 @@ def main(argv: list[str] | None = None) -> int:
         pushes=args.pushes,
         command=command,
         score_frames=args.score_frames,
+        push_velocity=args.push_velocity,
+        push_interval=tuple(args.push_interval),
     )
     print(markdown_table(table))
     print(f"wrote {args.out}/results.json, metrics.csv, metrics.md, summary.png")

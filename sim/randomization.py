@@ -72,7 +72,12 @@ class DomainRandomization:
         return pushes
 
 
-def pushes_only(rng: np.random.Generator, duration: float) -> WorldConfig:
-    """The nominal world with PBHC-style random pushes."""
-    dr = DomainRandomization(pushes=True)
+def pushes_only(
+    rng: np.random.Generator,
+    duration: float,
+    velocity: float = 0.1,
+    interval: tuple[float, float] = (5.0, 10.0),
+) -> WorldConfig:
+    """The nominal world with PBHC-style random pushes (``velocity`` m/s every ``interval`` s)."""
+    dr = DomainRandomization(pushes=True, push_velocity=velocity, push_interval=interval)
     return WorldConfig(pushes=dr.sample_pushes(rng, duration))

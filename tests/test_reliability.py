@@ -1,5 +1,6 @@
 """A bad command never reaches MuJoCo: it ends the rollout with a counted, named error."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -206,3 +207,34 @@ def test_a_bench_worker_that_dies_is_an_error_row_and_the_others_complete(tmp_pa
     healthy = [r for r in rows if r["controller"] == "pd"]
     assert all("error" not in r and r["frames"] > 1 for r in healthy)
     assert not (tmp_path / "results.json.partial").exists()
+
+
+def test_push_recovery_table_counts_pushes_and_separates_a_kick_from_a_blow(tmp_path):
+    """``bench --pushes``: with pushes every 1-1.5 s on slow_squat, a 0.05 m/s kick is
+    recovered by the QP every time, a 3 m/s blow (the robot's 33 kg thrown at a walking
+    pace: its capture point leaves the feet) is not; every push before the end is counted."""
+    from benchmarks.bench import push_outcomes, run_bench
+    from sim.spec import Push
+
+    tables = {}
+    for velocity in (0.05, 3.0):
+        out = tmp_path / f"v{velocity}"
+        run_bench(
+            ["qp"], ["slow_squat"], 1, out, pushes=True, progress=False,
+            push_velocity=velocity, push_interval=(1.0, 1.5),
+        )  # fmt: skip
+        rows = json.loads((out / "results.json").read_text())["rollouts"]
+        tables[velocity] = rows[0]
+        assert (out / "push_recovery.md").is_file()
+    gentle, hard = tables[0.05], tables[3.0]
+    assert len(gentle["pushes"]) >= 3 and all(p["survived"] for p in gentle["pushes"])
+    assert gentle["elr"] == 1.0
+    assert hard["fell"] and not all(p["survived"] for p in hard["pushes"])
+    # the rule itself: survived unless the fall comes within 1 s of the push's end
+    pushes = [
+        Push(1.0, 0.1, (1.0, 0.0, 0.0)),
+        Push(2.5, 0.1, (1.0, 0.0, 0.0)),
+        Push(9.0, 0.1, (1.0, 0.0, 0.0)),
+    ]
+    assert [p["survived"] for p in push_outcomes(pushes, fell=True, end_s=3.0)] == [True, False]
+    assert [p["survived"] for p in push_outcomes(pushes, fell=False, end_s=9.5)] == [True, True, True]
