@@ -288,6 +288,13 @@ def main(argv: list[str] | None = None) -> int:
                 + f"{t['samples_per_s']:>11.0f}{t['raw_physics_steps_per_s']:>10.0f}{t['ratio_to_raw_physics']:>7.3f}"
             )  # fmt: skip
             last = t["samples_per_s"]
+            if "update_gflops" in t:
+                print(
+                    f"{'':<8}update: {t['update_flops_per_sample'] / 1e6:.1f} MFLOP a sample, run at "
+                    f"{t['update_gflops']:.1f} GFLOP/s = {t['update_gflops'] / t['matmul_gflops']:.2f} of this "
+                    f"machine's matmul rate at its shapes ({t['matmul_gflops']:.1f} GFLOP/s); at that rate the "
+                    f"update alone would cost {t['update_flops_per_sample'] / t['matmul_gflops'] / 1e3:.0f} us a sample"
+                )
         if args.baseline_tree is not None:
             base = measure_baseline_tree(args.baseline_tree)
             print(

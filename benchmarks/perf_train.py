@@ -92,13 +92,57 @@ def _time_runner(runner, config, iterations, warmup, teacher, num_envs, steps_pe
                 parts[key] += runner.timing[key]
     raw = _raw_physics(num_envs)
     samples = num_envs * steps_per_env * iterations
+    if not teacher:  # the PPO update's arithmetic against the machine's matrix-multiply rate
+        flops = update_flops_per_sample(runner.model, runner.ppo.config)
+        update_s = parts["update"] / samples
+        out_flops = {
+            "update_flops_per_sample": flops,
+            "update_gflops": flops / update_s / 1e9,
+            "matmul_gflops": matmul_gflops(
+                runner.model, num_envs * steps_per_env // runner.ppo.config.minibatches
+            ),
+        }
+    else:
+        out_flops = {}
     out = {f"{k}_us": 1e6 * v / samples for k, v in parts.items()}
     out["other_us"] = 1e6 * (wall - sum(parts.values())) / samples
     out["total_us"] = 1e6 * wall / samples
     out["samples_per_s"] = samples / wall
     out["raw_physics_steps_per_s"] = raw
     out["ratio_to_raw_physics"] = out["samples_per_s"] / raw
+    out.update(out_flops)
     return out
+
+
+def update_flops_per_sample(model, ppo_config) -> float:
+    """Floating-point operations the PPO update spends on one sample: each epoch runs it
+    forward (2 per weight: a multiply and an add) and backward (4 per weight: the input and
+    the weight gradients) through the actor and the critic; activations, the loss and Adam
+    are left out (they cost O(width), not O(width^2))."""
+    import torch
+
+    weights = sum(m.weight.numel() for m in model.modules() if isinstance(m, torch.nn.Linear))
+    return 6.0 * weights * ppo_config.epochs
+
+
+def matmul_gflops(model, batch: int, repeats: int = 20) -> float:
+    """The rate [GFLOP/s] of this machine's matrix multiplies at the update's shapes (a
+    mini-batch through each layer of the networks, forward), on the current torch threads:
+    the ceiling the update could reach."""
+    import torch
+
+    layers = [m for m in model.modules() if isinstance(m, torch.nn.Linear)]
+    inputs = [torch.randn(batch, m.in_features) for m in layers]
+    with torch.no_grad():
+        for m, x in zip(layers, inputs, strict=True):
+            m(x)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            for m, x in zip(layers, inputs, strict=True):
+                torch.mm(x, m.weight.t())
+        seconds = time.perf_counter() - start
+    flops = repeats * sum(2.0 * batch * m.weight.numel() for m in layers)
+    return flops / seconds / 1e9
 
 
 # Runs in a subprocess on another source tree (an old commit's worktree): only what every
