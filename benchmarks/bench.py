@@ -31,6 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from robot.config import assets_dir, robot_name
+from sim.randomization import DomainRandomization
 
 METRICS = ("elr", "E_g_mpbpe_mm", "E_mpbpe_mm", "E_mpjpe_mrad", "E_mpjve", "E_mpbve", "E_mpbae", "E_contact")
 HEADERS = {
@@ -47,6 +48,9 @@ TIERS = ("easy", "medium", "hard", "unknown")
 MOTION_SUFFIXES = (".npz", ".pkl", ".csv")
 
 
+PUSH = DomainRandomization(pushes=True)  # PBHC's push settings (sim.randomization)
+
+
 @dataclass
 class Job:
     controller: str
@@ -56,8 +60,8 @@ class Job:
     dr: bool
     pushes: bool
     score_frames: int | None = None  # score only the first N reference frames of the whole-clip rollout
-    push_velocity: float = 0.1  # PBHC's push: a 0.1 m/s velocity kick ...
-    push_interval: tuple[float, float] = (5.0, 10.0)  # ... every 5-10 s
+    push_velocity: float = PUSH.push_velocity  # PBHC's push: a 0.1 m/s velocity kick ...
+    push_interval: tuple[float, float] = PUSH.push_interval  # ... every 5-10 s
 
 
 RECOVERY_S = 1.0  # a push is survived when no fall follows within this long after it ends
@@ -189,7 +193,7 @@ def push_table(rows: list[dict]) -> list[dict]:
 
 def push_markdown(table: list[dict], velocity: float, interval: tuple[float, float]) -> str:
     lines = [
-        f"Pushes: {velocity:g} m/s velocity kicks to the pelvis (a {0.1:g} s force, random direction) "
+        f"Pushes: {velocity:g} m/s velocity kicks to the pelvis (a {PUSH.push_duration:g} s force, random direction) "
         f"every {interval[0]:g}-{interval[1]:g} s; survived: no fall within {RECOVERY_S:g} s after the push.",
         "",
         "| motion | controller | rollouts | pushes | survived | survival | ELR |",
@@ -355,8 +359,8 @@ def run_bench(
     command: str = "",
     progress: bool = True,
     score_frames: int | None = None,
-    push_velocity: float = 0.1,
-    push_interval: tuple[float, float] = (5.0, 10.0),
+    push_velocity: float = PUSH.push_velocity,
+    push_interval: tuple[float, float] = PUSH.push_interval,
 ) -> list[dict]:
     jobs = [
         Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval))
@@ -428,9 +432,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--pushes", action="store_true", help="random pushes (PBHC's: 0.1 m/s every 5-10 s); push_recovery.md"
     )
-    parser.add_argument("--push-velocity", type=float, default=0.1, help="with --pushes: the kick [m/s]")
     parser.add_argument(
-        "--push-interval", type=float, nargs=2, default=(5.0, 10.0), metavar=("MIN", "MAX"),
+        "--push-velocity", type=float, default=PUSH.push_velocity, help="with --pushes: the kick [m/s]"
+    )
+    parser.add_argument(
+        "--push-interval", type=float, nargs=2, default=PUSH.push_interval, metavar=("MIN", "MAX"),
         help="with --pushes: seconds between pushes (the first comes after one interval)",
     )  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
