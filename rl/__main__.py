@@ -52,6 +52,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="actor observation: PBHC's proprioception + phase, or with the reference added "
         "(default: reference with --teacher, pbhc otherwise)",
     )
+    flags.add(
+        "--teacher-motion",
+        "teacher_motion",
+        help="the motion the QP teacher tracks (e.g. `motion optimize`'s version of MOTION); "
+        "the policy is still observed and rewarded against MOTION",
+    )
     flags.add("--teacher-minutes", "teacher_config.minutes", help="wall time of DAgger")
     flags.add("--teacher-samples", "teacher_config.max_samples", help="or a label budget for DAgger")
     flags.add(

@@ -122,6 +122,9 @@ class EnvConfig:
     body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES: PBHC's world frame, or root-relative
     actor_obs: str = "pbhc"  # ACTOR_OBS: PBHC's proprioception + phase, or with the reference
     teacher: bool = False  # a QP per world labels every visited state (``teacher_actions``)
+    # the motion the teacher's QP tracks (a path or name; "": the env's own): e.g. the
+    # dynamically feasible version of the clip (``kungfubot motion optimize``); same duration
+    teacher_motion: str = ""
     seed: int = 0
 
 
@@ -170,6 +173,16 @@ class TrackingEnv:
         self.dt = self.worlds[0].control_dt
         self.ref = motion.resample(self.worlds[0].control_hz)
         self.T = self.ref.num_frames
+        self.teacher_ref = self.ref
+        if c.teacher_motion:
+            from motion.io import load_motion
+
+            self.teacher_ref = load_motion(c.teacher_motion).resample(self.worlds[0].control_hz)
+            if self.teacher_ref.num_frames != self.T:
+                raise ValueError(
+                    f"teacher motion {c.teacher_motion}: {self.teacher_ref.num_frames} control frames, "
+                    f"the tracked motion {motion.name} has {self.T} (they must last as long)"
+                )
         self._precompute_reference()
         self.num_terms = len(R.TERM_NAMES)
         self.obs_dim = sum(size for _, size in actor_obs_layout(c.history, c.actor_obs))
@@ -232,7 +245,8 @@ class TrackingEnv:
         self.history[envs] = self._proprio()[envs, None]
         if self.qp is not None:
             for i in envs:
-                self.qp[i].reset(self.ref, bs.state(int(i)), start_frame=int(self.frame[i]))
+                qp_ref = self.teacher_ref if self.config.teacher else self.ref
+                self.qp[i].reset(qp_ref, bs.state(int(i)), start_frame=int(self.frame[i]))
 
     def _reset_world(self, i: int) -> None:
         ref = self.ref

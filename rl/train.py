@@ -45,6 +45,7 @@ class TrainConfig:
     body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES
     actor_obs: str = "pbhc"  # rl.env.ACTOR_OBS
     teacher: str = ""  # "qp": DAgger from the QP, then PPO (rl.teacher)
+    teacher_motion: str = ""  # the motion the teacher's QP tracks ("": MOTION itself; rl.env.EnvConfig)
     eval_every: int = 0  # iterations between evaluations (0: none); eval/* columns of progress.csv
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
     seed: int = 0
@@ -73,6 +74,7 @@ class Runner:
             body_pos_frame=config.body_pos_frame,
             actor_obs=config.actor_obs,
             teacher=config.teacher == "qp",
+            teacher_motion=config.teacher_motion,
             seed=config.seed,
         )
         if config.workers > 1:

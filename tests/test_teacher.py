@@ -239,3 +239,38 @@ def test_teacher_policy_tracks_the_slow_squat_without_the_qp(tmp_path):
     qp = track(motion, "qp:daqp", seeds=3, init_dof_noise=0.02)
     assert policy["mean"]["elr"] == 1.0
     assert policy["mean"]["E_mpbpe_mm"] < 3.0 * qp["mean"]["E_mpbpe_mm"]
+
+
+def test_the_teacher_tracks_its_own_motion_and_the_student_is_scored_on_the_clip(tmp_path):
+    """``--teacher-motion``: the QP labels for another motion of the same length (here
+    slow_squat with the elbows bent 0.4 rad more), the env's reference and rewards stay the
+    clip's. The labels' elbow targets move towards the teacher's motion; a motion of
+    another length is refused."""
+    import dataclasses
+
+    from motion.io import load_motion
+
+    motion = load_motion("slow_squat")
+    elbows = [i for i, n in enumerate(motion.joint_names) if "elbow" in n]
+    bent = dataclasses.replace(motion, dof_pos=motion.dof_pos.copy())
+    bent.dof_pos[:, elbows] += 0.4
+    bent.save(tmp_path / "bent.npz")
+    labels = {}
+    for name, teacher_motion in (("own", ""), ("bent", str(tmp_path / "bent.npz"))):
+        env = TrackingEnv(
+            motion, EnvConfig(num_envs=1, rsi=False, teacher=True, teacher_motion=teacher_motion)
+        )
+        env.reset()
+        for _ in range(15):  # the QP's impedance pulls the elbows over a few steps
+            action = env.teacher_actions()
+            env.step(action)
+        labels[name] = action[0]
+        np.testing.assert_array_equal(env.ref.dof_pos, motion.resample(env.ref.fps).dof_pos)
+    shift = (labels["bent"] - labels["own"])[elbows] * ACTION_SCALE  # rad of PD target
+    assert np.all(shift > 0.1), shift
+    others = np.delete(labels["bent"] - labels["own"], elbows)
+    assert np.abs(others).max() * ACTION_SCALE < np.abs(shift).min()
+    short = dataclasses.replace(motion.slice(0, 40))
+    short.save(tmp_path / "short.npz")
+    with pytest.raises(ValueError, match="must last as long"):
+        TrackingEnv(motion, EnvConfig(num_envs=1, teacher=True, teacher_motion=str(tmp_path / "short.npz")))
