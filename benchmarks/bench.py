@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from robot.config import assets_dir, robot_name
 from sim.randomization import DomainRandomization
+from sim.rollout import BENCH_INIT_NOISE
 
 METRICS = ("elr", "E_g_mpbpe_mm", "E_mpbpe_mm", "E_mpjpe_mrad", "E_mpjve", "E_mpbve", "E_mpbae", "E_contact")
 HEADERS = {
@@ -353,7 +354,7 @@ def run_bench(
     seeds: int,
     out: Path,
     workers: int = 1,
-    init_noise: float = 0.02,
+    init_noise: float = BENCH_INIT_NOISE,
     dr: bool = False,
     pushes: bool = False,
     command: str = "",
@@ -426,7 +427,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--onnx", nargs="+", default=[], help="ONNX policies to add as onnx:PATH")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument(
-        "--init-noise", type=float, default=0.02, help="initial joint perturbation [rad], per seed"
+        "--init-noise",
+        type=float,
+        default=BENCH_INIT_NOISE,
+        help="initial joint perturbation [rad], per seed",
     )
     parser.add_argument("--dr", action="store_true", help="domain randomisation on (PBHC Table 7 ranges)")
     parser.add_argument(

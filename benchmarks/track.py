@@ -15,7 +15,7 @@ from motion.format import MotionValidationError, RobotMotion
 from motion.io import load_motion
 from motion.metrics import METRIC_KEYS, tracking_metrics
 from robot.config import robot_name
-from sim.rollout import rollout
+from sim.rollout import BENCH_INIT_NOISE, rollout
 
 UNITS = {
     "E_g_mpbpe_mm": "mm",
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--init-noise",
         type=float,
-        default=0.02,
+        default=BENCH_INIT_NOISE,
         help="uniform +- rad perturbation of the initial joints, drawn per seed "
         "(the world is otherwise deterministic; 0 makes all seeds identical)",
     )

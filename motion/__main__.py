@@ -230,15 +230,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_zmp.add_argument("src")
     p_zmp.add_argument("--out", required=True, type=Path)
-    p_zmp.add_argument("--margin", type=float, default=0.02, help="support shrink [m]")
-    p_zmp.add_argument("--smooth", type=float, default=1e-4, help="weight of CoM acceleration")
+    from motion.dynamics_filter import dynamics_filter
+    from motion.feasibility import feasibility_windows
+    from robot.config_flags import default_of
+
+    p_zmp.add_argument(
+        "--margin", type=float, default=default_of(dynamics_filter, "margin"), help="support shrink [m]"
+    )
+    p_zmp.add_argument(
+        "--smooth",
+        type=float,
+        default=default_of(dynamics_filter, "smooth"),
+        help="weight of CoM acceleration",
+    )
     p_feas = sub.add_parser(
         "feasibility", help="where the robot cannot perform a motion as given: torque and ZMP per window"
     )
     p_feas.add_argument("file")
     p_feas.add_argument("--fps", type=float, default=50.0, help="resample to this rate first")
     p_feas.add_argument("--window", type=float, default=2.0, help="window length [s]")
-    p_feas.add_argument("--zmp-tolerance", type=float, default=0.05, help="ZMP outside by more than this [m]")
+    p_feas.add_argument(
+        "--zmp-tolerance",
+        type=float,
+        default=default_of(feasibility_windows, "zmp_tolerance"),
+        help="ZMP outside by more than this [m]",
+    )
     p_opt = sub.add_parser(
         "optimize", help="the dynamically feasible G1 motion nearest to SRC (trajectory optimisation)"
     )

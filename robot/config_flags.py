@@ -16,6 +16,17 @@ from typing import Any
 _TYPES = {"int": int, "float": float, "str": str}
 
 
+def default_of(function: Any, parameter: str) -> Any:
+    """The default of ``function``'s keyword ``parameter``: a flag that sets a plain
+    function's argument reads its default from the signature, not a copy."""
+    import inspect
+
+    value = inspect.signature(function).parameters[parameter].default
+    if value is inspect.Parameter.empty:
+        raise KeyError(f"{function.__name__}'s {parameter!r} has no default")
+    return value
+
+
 def _field(config: Any, path: str) -> tuple[Any, dataclasses.Field]:
     *groups, name = path.split(".")
     for group in groups:

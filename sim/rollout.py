@@ -51,6 +51,9 @@ class Trajectory:
         return self.achieved.num_frames / self.reference.num_frames
 
 
+BENCH_INIT_NOISE = 0.02  # [rad] the bench's and track's per-seed initial joint perturbation
+
+
 def initial_dof_noise(seed: int, scale: float, num_dof: int) -> np.ndarray:
     """The joint-position perturbation a rollout with ``seed`` starts from: uniform in
     +-``scale`` rad per joint."""

@@ -59,7 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kungfubot motion refine", description=__doc__)
     parser.add_argument("motion", help="motion file or built-in name")
     parser.add_argument("--out", required=True, type=Path)
-    parser.add_argument("--backend", default="proxqp", help="QP backend (proxqp, daqp, osqp, ...)")
+    from wbc.config import SolverConfig
+
+    parser.add_argument(
+        "--backend", default=SolverConfig().backend, help="QP backend (proxqp, daqp, osqp, ...)"
+    )
     parser.add_argument(
         "--zmp-plan",
         action="store_true",
