@@ -65,7 +65,7 @@ class Job:
     push_interval: tuple[float, float] = PUSH.push_interval  # ... every 5-10 s
 
 
-RECOVERY_S = 1.0  # a push is survived when no fall follows within this long after it ends
+RECOVERY_S = 2.0  # a push is survived when no fall follows within this long after it ends
 
 
 def default_controllers() -> list[str]:
