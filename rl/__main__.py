@@ -32,7 +32,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add("--steps", "max_steps")
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
     parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
-    flags.add("--dr", "dr", help="domain randomisation (resampled at every episode start)")
+    parser.add_argument(
+        "--dr",
+        action=argparse.BooleanOptionalAction,
+        help="domain randomisation, resampled at every episode start (default: on with --teacher, "
+        "off otherwise; docs/teacher.md)",
+    )
     flags.add("--pushes", "pushes", help="with --dr: random pushes of 0.1 m/s every 5-10 s")
     flags.add(
         "--body-frame",
@@ -96,6 +101,7 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     config = replace(
         flags.build(args),
         motion=args.motion,
+        dr=bool(args.teacher) if args.dr is None else args.dr,
         actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
         ppo=replace(TrainConfig().ppo, zero_action_init=args.residual),  # a residual starts as the QP itself
     )

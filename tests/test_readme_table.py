@@ -37,6 +37,11 @@ ROWS = [
         "**taught by the QP** (`teacher_human_squat/best.pt`",
         "rl:{results}/teacher_human_squat/best.pt",
     ),
+    (
+        "human_squat",
+        "**taught by the QP, randomised world** (`teacher_human_squat_dr/best.pt`",
+        "rl:{results}/teacher_human_squat_dr/best.pt",
+    ),
 ]
 
 

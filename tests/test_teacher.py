@@ -274,3 +274,16 @@ def test_the_teacher_tracks_its_own_motion_and_the_student_is_scored_on_the_clip
     short.save(tmp_path / "short.npz")
     with pytest.raises(ValueError, match="must last as long"):
         TrackingEnv(motion, EnvConfig(num_envs=1, teacher=True, teacher_motion=str(tmp_path / "short.npz")))
+
+
+def test_the_teacher_recipe_trains_in_the_randomised_world_by_default():
+    """``--teacher qp`` implies ``--dr`` (measured on three clips, docs/teacher.md), which
+    ``--no-dr`` switches off; without a teacher the world stays nominal unless ``--dr``."""
+    from rl.__main__ import parse_command_line
+
+    def dr(*flags: str) -> bool:
+        return parse_command_line(["slow_squat", "--minutes", "1", *flags])[0].dr
+
+    assert dr("--teacher", "qp") is True
+    assert dr("--teacher", "qp", "--no-dr") is False
+    assert dr() is False and dr("--dr") is True
