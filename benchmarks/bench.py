@@ -65,9 +65,6 @@ class Job:
     push_interval: tuple[float, float] = PUSH.push_interval  # ... every 5-10 s
 
 
-RECOVERY_S = 2.0  # a push is survived when no fall follows within this long after it ends
-
-
 def default_controllers() -> list[str]:
     """``pd``, ``qp`` and every RL / residual checkpoint shipped under ``assets/policies``."""
     specs = ["pd", "qp"]
@@ -158,12 +155,13 @@ def run_job(job: Job) -> dict:
 
 def push_outcomes(pushes, fell: bool, end_s: float) -> list[dict]:
     """Each push that started before the rollout ended, and whether the robot was still up
-    ``RECOVERY_S`` after it ended (or at the clip's end, if that comes first)."""
+    when the next push came (or at the clip's end): a fall counts against the last push
+    before it."""
+    started = [p for p in pushes if p.start < end_s]
     out = []
-    for push in pushes:
-        if push.start >= end_s:
-            continue
-        survived = not fell or end_s > push.start + push.duration + RECOVERY_S
+    for i, push in enumerate(started):
+        until = started[i + 1].start if i + 1 < len(started) else float("inf")
+        survived = not (fell and push.start <= end_s < until)
         out.append({"start_s": push.start, "force_n": list(push.force), "survived": bool(survived)})
     return out
 
@@ -183,6 +181,7 @@ def push_table(rows: list[dict]) -> list[dict]:
                 "controller": controller,
                 "motion": motion,
                 "rollouts": len(runs),
+                "fell_before_a_push": sum(r["fell"] and not r["pushes"] for r in runs),
                 "pushes": len(outcomes),
                 "survived": survived,
                 "survival": survived / len(outcomes) if outcomes else float("nan"),
@@ -195,15 +194,17 @@ def push_table(rows: list[dict]) -> list[dict]:
 def push_markdown(table: list[dict], velocity: float, interval: tuple[float, float]) -> str:
     lines = [
         f"Pushes: {velocity:g} m/s velocity kicks to the pelvis (a {PUSH.push_duration:g} s force, random direction) "
-        f"every {interval[0]:g}-{interval[1]:g} s; survived: no fall within {RECOVERY_S:g} s after the push.",
+        f"every {interval[0]:g}-{interval[1]:g} s (the first after one interval); survived: still up at the next push "
+        "or the clip's end. A rollout that falls before its first push counts no push.",
         "",
-        "| motion | controller | rollouts | pushes | survived | survival | ELR |",
-        "|---|---|---|---|---|---|---|",
+        "| motion | controller | rollouts | fell before a push | pushes | survived | survival | ELR |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for e in sorted(table, key=lambda e: (Path(e["motion"]).stem, e["controller"])):
         controller = e["controller"] if len(e["controller"]) < 48 else "…" + e["controller"][-45:]
         lines.append(
-            f"| {Path(e['motion']).stem} | {controller} | {e['rollouts']} | {e['pushes']} | {e['survived']} "
+            f"| {Path(e['motion']).stem} | {controller} | {e['rollouts']} | {e['fell_before_a_push']} "
+            f"| {e['pushes']} | {e['survived']} "
             f"| {e['survival']:.2f} | {e['elr_mean']:.3f} |"
         )
     return "\n".join(lines) + "\n"

@@ -230,11 +230,13 @@ def test_push_recovery_table_counts_pushes_and_separates_a_kick_from_a_blow(tmp_
     assert len(gentle["pushes"]) >= 3 and all(p["survived"] for p in gentle["pushes"])
     assert gentle["elr"] == 1.0
     assert hard["fell"] and not all(p["survived"] for p in hard["pushes"])
-    # the rule itself: survived unless the fall comes within 2 s of the push's end
+    # the rule itself: a fall counts against the last push before it
     pushes = [
         Push(1.0, 0.1, (1.0, 0.0, 0.0)),
         Push(2.5, 0.1, (1.0, 0.0, 0.0)),
         Push(9.0, 0.1, (1.0, 0.0, 0.0)),
     ]
     assert [p["survived"] for p in push_outcomes(pushes, fell=True, end_s=3.5)] == [True, False]
+    assert [p["survived"] for p in push_outcomes(pushes, fell=True, end_s=2.0)] == [False]
+    assert push_outcomes(pushes, fell=True, end_s=0.5) == []  # fell before any push
     assert [p["survived"] for p in push_outcomes(pushes, fell=False, end_s=9.5)] == [True, True, True]
