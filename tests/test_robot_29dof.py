@@ -101,6 +101,12 @@ def test_env_training_and_policy_follow_the_joint_list(tmp_path, g1_29dof, monke
     )
     traj = rollout(PolicyController(out / "model.pt"), load_motion("slow_squat").slice(0, 20))
     assert traj.achieved.dof_pos.shape[1] == 29
+    from rl.policy import OnnxActorController, export_onnx
+
+    onnx = export_onnx(out / "model.pt", tmp_path / "actor.onnx")
+    assert json.loads(onnx.with_suffix(".json").read_text())["robot"] == "g1_29dof"
+    exported = rollout(OnnxActorController(onnx), load_motion("slow_squat").slice(0, 20))
+    np.testing.assert_allclose(exported.achieved.dof_pos, traj.achieved.dof_pos, atol=1e-4)
     monkeypatch.setenv(ROBOT_ENV, "g1")
     with pytest.raises(ValueError, match="a policy for robot 'g1_29dof'.*--robot g1_29dof"):
         PolicyController(out / "model.pt")
