@@ -77,9 +77,9 @@ def base_qp_record(runner: Runner) -> str:
 
 
 def load(runner: Runner, path: Path) -> None:
-    from rl.policy import check_robot
+    from rl.policy import check_robot, read_checkpoint
 
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt = read_checkpoint(path)
     check_robot(str(ckpt.get("robot", "g1")), str(path))
     runner.model.load_state_dict(ckpt["model"])
     runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])

@@ -37,7 +37,6 @@ class OnnxPolicy:
     name = "onnx"
 
     def __init__(self, path: str | Path):
-        import onnxruntime as ort
 
         path = Path(path)
         if not path.is_file():
@@ -48,11 +47,14 @@ class OnnxPolicy:
             raise ValueError(
                 f"{path}: PBHC's policies drive the 23-DoF G1 (--robot g1), not {robot_name()!r}"
             )
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1
-        options.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        from rl.policy import CheckpointError, open_onnx
+
+        self.session = open_onnx(path)
         inputs = self.session.get_inputs()
+        if len(inputs) != 1 or not inputs[0].shape or not isinstance(inputs[0].shape[-1], int):
+            raise CheckpointError(
+                f"{path}: PBHC's policy has one input (1, N); this model has {[i.shape for i in inputs]}"
+            )
         self.input_name = inputs[0].name
         self.obs_dim = int(inputs[0].shape[-1])
         cfg = load_robot_config()

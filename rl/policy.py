@@ -23,6 +23,44 @@ from robot.config import load_robot_config, robot_name
 from sim.command import Command, CommandError, State
 
 
+class CheckpointError(ValueError):
+    """A policy file (checkpoint, ONNX model or its layout) that cannot be used: the message
+    names the file and the field."""
+
+
+CHECKPOINT_FIELDS = {"model": dict, "obs_dim": int, "critic_dim": int, "num_terms": int, "config": str}
+
+
+def read_checkpoint(path: Path) -> dict:
+    """A training or slim checkpoint, loaded with ``weights_only=True`` (no pickled code
+    runs) and checked: CheckpointError names the file and the missing or bad field."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 -- torn zips, foreign pickles, refused globals
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {first[:200]})"
+        ) from None
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path}: a checkpoint is a dict, this file holds a {type(ckpt).__name__}")
+    for name, kind in CHECKPOINT_FIELDS.items():
+        if name not in ckpt:
+            raise CheckpointError(
+                f"{path}: field '{name}' is missing (fields present: {sorted(map(str, ckpt))})"
+            )
+        if not isinstance(ckpt[name], kind) or (kind is int and isinstance(ckpt[name], bool)):
+            raise CheckpointError(
+                f"{path}: field '{name}' must be a {kind.__name__}, got {type(ckpt[name]).__name__}"
+            )
+    try:
+        config = json.loads(ckpt["config"])
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: field 'config' is not JSON ({exc})") from None
+    if not isinstance(config, dict) or "residual" not in config:
+        raise CheckpointError(f"{path}: field 'config' must be a training config with 'residual'")
+    return ckpt
+
+
 def check_robot(trained_on: str, source: str) -> None:
     """A policy runs on the robot it was trained for (its observation and action sizes)."""
     if trained_on != robot_name():
@@ -41,17 +79,22 @@ class PolicyController:
             path = path / "model.pt"
         if not path.is_file():
             raise FileNotFoundError(f"policy checkpoint not found: {path}")
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = read_checkpoint(path)
         check_robot(str(ckpt.get("robot", "g1")), str(path))  # checkpoints before the key: the 23-DoF G1
         train_config = json.loads(ckpt["config"])
-        model = ActorCritic(
-            int(ckpt["obs_dim"]),
-            int(ckpt["critic_dim"]),
-            load_robot_config().num_dof,
-            int(ckpt["num_terms"]),
-            PPOConfig(),
-        )
-        model.load_state_dict(ckpt["model"])
+        sizes = [int(ckpt[k]) for k in ("obs_dim", "critic_dim", "num_terms")]
+        if min(sizes) <= 0 or max(sizes) > 100_000:
+            raise CheckpointError(
+                f"{path}: fields obs_dim, critic_dim, num_terms = {sizes} are not network sizes"
+            )
+        model = ActorCritic(sizes[0], sizes[1], load_robot_config().num_dof, sizes[2], PPOConfig())
+        try:
+            model.load_state_dict(ckpt["model"])
+        except (RuntimeError, KeyError, TypeError) as exc:
+            first = str(exc).strip().splitlines()[0]
+            raise CheckpointError(
+                f"{path}: field 'model' does not fit the recorded sizes ({first[:200]})"
+            ) from None
         self._setup(model, train_config, str(ckpt.get("base_qp", "")), residual)
         self.name = ("residual:" if self.residual else "rl:") + str(path)
 
@@ -137,7 +180,7 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     optimiser state) that ``rl:`` / ``residual:`` load, e.g. into ``assets/policies/NAME/``."""
     src = Path(checkpoint)
     src = src / "model.pt" if src.is_dir() else src
-    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    ckpt = read_checkpoint(src)
     slim = {
         k: ckpt[k]
         for k in (
@@ -166,16 +209,22 @@ class OnnxActorController(PolicyController):
     ``FILE.json`` layout beside it)."""
 
     def __init__(self, path: str | Path):
-        import onnxruntime as ort
-
         path = Path(path)
-        layout = json.loads(path.with_suffix(".json").read_text())
+        layout_path = path.with_suffix(".json")
+        try:
+            layout = json.loads(layout_path.read_text())
+            if not isinstance(layout, dict):
+                raise ValueError("not a JSON object")
+            self.residual = bool(layout["residual"])
+            self.history = int(layout["history"])
+        except FileNotFoundError:
+            raise CheckpointError(f"{layout_path}: the ONNX actor's layout file is missing") from None
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise CheckpointError(
+                f"{layout_path}: not an actor layout ({type(exc).__name__}: {exc})"
+            ) from None
         check_robot(str(layout.get("robot", "g1")), str(path))
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        self.residual = bool(layout["residual"])
-        self.history = int(layout["history"])
+        self.session = open_onnx(path)
         self.actor_obs = str(layout.get("actor_obs", "pbhc"))
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
@@ -190,6 +239,22 @@ class OnnxActorController(PolicyController):
 
     def _actor(self, obs: np.ndarray) -> np.ndarray:
         return self.session.run(None, {"actor_obs": obs[None]})[0][0].astype(float)
+
+
+def open_onnx(path: Path):
+    """An onnxruntime session on one thread; CheckpointError names a file it cannot read."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # noqa: BLE001 -- onnxruntime's own exception types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise CheckpointError(
+            f"{path}: not a readable ONNX model ({type(exc).__name__}: {first[:200]})"
+        ) from None
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:

@@ -302,3 +302,102 @@ def test_beyondmimic_fields_campaign(tmp_path, arrays):
 @given(**DAMAGE)
 def test_pbhc_campaign(tmp_path, cut, flip, byte):
     test_pbhc_reader_refuses_or_loads_damaged_pickles.hypothesis.inner_test(tmp_path, cut, flip, byte)
+
+
+# --------------------------------------------------------------------- policies
+@functools.cache
+def _policy_files() -> tuple[bytes, bytes, str]:
+    """A slim checkpoint at Table 8 sizes, its ONNX export and the export's layout JSON."""
+    import json
+
+    import torch
+
+    from rl import rewards as R
+    from rl.env import actor_obs_layout, critic_extra_size, num_actions
+    from rl.policy import export_onnx
+    from rl.ppo import ActorCritic, PPOConfig
+
+    obs_dim = sum(size for _, size in actor_obs_layout(5, "pbhc"))
+    model = ActorCritic(obs_dim, obs_dim + critic_extra_size(), num_actions(), len(R.TERM_NAMES), PPOConfig())
+    config = json.dumps({"residual": False, "actor_obs": "pbhc"})
+    with tempfile.TemporaryDirectory() as folder:
+        pt = Path(folder) / "policy.pt"
+        torch.save(
+            {"model": model.state_dict(), "obs_dim": obs_dim, "critic_dim": obs_dim + critic_extra_size(),
+             "num_terms": len(R.TERM_NAMES), "config": config, "robot": "g1"},
+            pt,
+        )  # fmt: skip
+        onnx = export_onnx(pt, Path(folder) / "actor.onnx")
+        return pt.read_bytes(), onnx.read_bytes(), onnx.with_suffix(".json").read_text()
+
+
+def _refused_or_loaded(load, path: Path) -> None:
+    from rl.policy import CheckpointError
+
+    try:
+        load(path)
+    except CheckpointError as exc:
+        assert str(path.with_suffix("")) in str(exc)  # the model or its layout file
+        OUTCOMES[(path.suffix, "CheckpointError")] += 1
+        return
+    OUTCOMES[(path.suffix, "loaded")] += 1
+
+
+@QUICK
+@given(**DAMAGE)
+def test_checkpoint_loading_refuses_or_loads_damaged_files(tmp_path, cut, flip, byte):
+    from rl.policy import PolicyController
+
+    data = _damaged(_policy_files()[0], cut, flip, byte)
+    _refused_or_loaded(PolicyController, _write(tmp_path, "fuzz.pt", data))
+
+
+@QUICK
+@given(**DAMAGE, damage_layout=st.booleans())
+def test_onnx_actor_loading_refuses_or_loads_damaged_files(tmp_path, cut, flip, byte, damage_layout):
+    from rl.policy import OnnxActorController
+
+    _, onnx, layout = _policy_files()
+    if damage_layout:
+        path = _write(tmp_path, "fuzz.onnx", onnx)
+        (tmp_path / "fuzz.json").write_bytes(_damaged(layout.encode(), cut, flip, byte))
+        _refused_or_loaded(OnnxActorController, path)
+    else:
+        path = _write(tmp_path, "fuzz.onnx", _damaged(onnx, cut, flip, byte))
+        (tmp_path / "fuzz.json").write_text(layout)
+        _refused_or_loaded(OnnxActorController, path)
+
+
+def test_a_checkpoint_with_a_pickle_payload_is_refused_and_never_runs(tmp_path):
+    import pickle
+
+    from rl.policy import CheckpointError, PolicyController
+
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    path = tmp_path / "evil.pt"
+    with open(path, "wb") as f:
+        pickle.dump({"model": Payload()}, f)
+    with pytest.raises(CheckpointError, match="evil.pt: not a readable checkpoint"):
+        PolicyController(path)
+    assert not marker.exists()
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(**DAMAGE)
+def test_checkpoint_campaign(tmp_path, cut, flip, byte):
+    test_checkpoint_loading_refuses_or_loads_damaged_files.hypothesis.inner_test(tmp_path, cut, flip, byte)
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(**DAMAGE, damage_layout=st.booleans())
+def test_onnx_campaign(tmp_path, cut, flip, byte, damage_layout):
+    test_onnx_actor_loading_refuses_or_loads_damaged_files.hypothesis.inner_test(
+        tmp_path, cut, flip, byte, damage_layout
+    )
