@@ -28,6 +28,11 @@ ROWS = [
         "**taught by the QP, randomised world**",
         "rl:{results}/teacher_horse_stance_dr/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, randomised world, root-frame rewards**",
+        "rl:{results}/teacher_horse_stance_dr_root/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
     ("human_squat", "`qp`", "qp"),
