@@ -105,3 +105,16 @@ def load(runner: Runner, path: Path) -> None:
         lines = log.read_text().splitlines(keepends=True)
         kept = [lines[0]] + [r for r in lines[1:] if int(r.split(",", 1)[0]) <= runner.iteration]
         log.write_text("".join(kept))
+        runner.best = best_evaluation(kept)  # best.pt is replaced only by a better evaluation
+
+
+def best_evaluation(lines: list[str]) -> tuple[float, float] | None:
+    """The best ``(ELR, -E_mpbpe)`` of a progress log's evaluation rows (header first)."""
+    import csv
+
+    best = None
+    for row in csv.DictReader(lines):
+        if row.get("eval/elr"):
+            score = (float(row["eval/elr"]), -float(row["eval/E_mpbpe_mm"]))
+            best = score if best is None or score > best else best
+    return best

@@ -240,3 +240,22 @@ def test_push_recovery_table_counts_pushes_and_separates_a_kick_from_a_blow(tmp_
     assert [p["survived"] for p in push_outcomes(pushes, fell=True, end_s=2.0)] == [False]
     assert push_outcomes(pushes, fell=True, end_s=0.5) == []  # fell before any push
     assert [p["survived"] for p in push_outcomes(pushes, fell=False, end_s=9.5)] == [True, True, True]
+
+
+def test_a_resumed_training_keeps_its_best_evaluation():
+    """Resuming reads the best evaluation back from ``progress.csv``: best.pt is replaced
+    only by a better one (ELR first, then the lower E_mpbpe), not by the first after the
+    resume."""
+    from rl.checkpoint import best_evaluation
+
+    lines = [
+        "iteration,phase,eval/elr,eval/E_mpbpe_mm\n",
+        "10,dagger,0.5,40.0\n",
+        "11,dagger,,\n",
+        "20,ppo,1.0,31.0\n",
+        "30,ppo,1.0,29.5\n",
+        "40,ppo,0.9,20.0\n",
+    ]
+    assert best_evaluation(lines) == (1.0, -29.5)
+    assert best_evaluation(lines[:3]) == (0.5, -40.0)
+    assert best_evaluation(lines[:1]) is None
