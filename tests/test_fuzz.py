@@ -401,3 +401,59 @@ def test_onnx_campaign(tmp_path, cut, flip, byte, damage_layout):
     test_onnx_actor_loading_refuses_or_loads_damaged_files.hypothesis.inner_test(
         tmp_path, cut, flip, byte, damage_layout
     )
+
+
+# --------------------------------------------------------------------- SMPL / AMASS
+@st.composite
+def smpl_fields(draw):
+    """An AMASS-style clip with one field dropped, cut, retyped, poisoned or reshaped."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    arrays = {
+        "poses": rng.normal(scale=0.1, size=(4, 72)),
+        "trans": rng.normal(scale=0.1, size=(4, 3)),
+        "mocap_framerate": np.float64(30.0),
+        "betas": np.zeros(10),
+    }
+    key = draw(st.sampled_from(sorted(arrays)))
+    change = draw(st.sampled_from(["drop", "text", "nan", "shape", "empty", "none"]))
+    value = np.asarray(arrays[key])
+    if change == "drop":
+        arrays.pop(key)
+    elif change == "text":
+        arrays[key] = np.array(["x"] * max(1, value.size))
+    elif change == "nan" and value.size:
+        flat = value.astype(float).reshape(-1).copy()
+        flat[draw(st.integers(0, flat.size - 1))] = draw(st.sampled_from([np.nan, np.inf, -1.0, 0.0]))
+        arrays[key] = flat.reshape(value.shape)
+    elif change == "shape":
+        arrays[key] = np.zeros(draw(st.sampled_from([(2,), (4, 5), (3, 72), (1, 1, 1)])))
+    elif change == "empty":
+        arrays[key] = value.reshape(-1)[:0]
+    return arrays
+
+
+@QUICK
+@given(arrays=smpl_fields())
+def test_smpl_reader_refuses_or_loads(tmp_path, arrays):
+    from motion.io.smpl import read_smpl_motion
+    from tests.test_smpl import synthetic_model
+
+    if not (tmp_path / "SMPL_NEUTRAL.npz").exists():
+        synthetic_model(tmp_path / "SMPL_NEUTRAL.npz")
+    path = tmp_path / "clip.npz"
+    np.savez(path, **arrays)
+    try:
+        motion = read_smpl_motion(path, model=tmp_path)
+    except MotionValidationError as exc:
+        assert path.name in str(exc)
+        OUTCOMES[(".npz smpl", type(exc).__name__)] += 1
+        return
+    OUTCOMES[(".npz smpl", "loaded")] += 1
+    assert np.isfinite(motion.positions).all() and motion.fps > 0
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(arrays=smpl_fields())
+def test_smpl_campaign(tmp_path, arrays):
+    test_smpl_reader_refuses_or_loads.hypothesis.inner_test(tmp_path, arrays)

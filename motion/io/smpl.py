@@ -85,19 +85,23 @@ def read_smpl_motion(
             raise MotionValidationError(
                 f"{path}: field '{key}' is missing (an SMPL/AMASS motion has poses and trans)"
             )
+    for key in ("poses", "trans", "betas"):
+        if key in arrays and arrays[key].dtype.kind not in "fiu":
+            raise MotionValidationError(f"{path}: field '{key}' must be numeric, got {arrays[key].dtype}")
     poses, trans = arrays["poses"].astype(np.float32), arrays["trans"].astype(np.float32)
-    if poses.ndim != 2 or poses.shape[1] not in (72, 156, 165) or len(trans) != len(poses):
+    if poses.ndim != 2 or poses.shape[1] not in (72, 156, 165) or trans.shape != (len(poses), 3):
         raise MotionValidationError(f"{path}: field 'poses' has shape {poses.shape}, 'trans' {trans.shape}")
     if len(poses) == 0:
         raise MotionValidationError(f"{path}: field 'poses' has no frames")
     bad = ~np.isfinite(poses).all(axis=1) | ~np.isfinite(trans).all(axis=1)
     if bad.any():
         raise MotionValidationError(f"{path}: frame {int(np.argmax(bad))}: non-finite pose or translation")
-    fps = next(
-        (float(arrays[k]) for k in ("mocap_framerate", "mocap_frame_rate", "fps") if k in arrays), None
-    )
-    if fps is None or fps <= 0:
-        raise MotionValidationError(f"{path}: field 'mocap_framerate' is missing or not > 0")
+    rate = next((arrays[k] for k in ("mocap_framerate", "mocap_frame_rate", "fps") if k in arrays), None)
+    if rate is None or rate.size != 1 or rate.dtype.kind not in "fiu":
+        raise MotionValidationError(f"{path}: field 'mocap_framerate' is missing or not one number")
+    fps = float(rate.reshape(()))
+    if not np.isfinite(fps) or fps <= 0:
+        raise MotionValidationError(f"{path}: field 'mocap_framerate' must be > 0, got {fps}")
     gender = gender or (str(arrays["gender"]) if "gender" in arrays else "neutral")
     betas = arrays["betas"].astype(np.float32).ravel() if "betas" in arrays else None
     return _smpl_forward(
