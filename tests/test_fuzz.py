@@ -457,3 +457,17 @@ def test_smpl_reader_refuses_or_loads(tmp_path, arrays):
 @given(arrays=smpl_fields())
 def test_smpl_campaign(tmp_path, arrays):
     test_smpl_reader_refuses_or_loads.hypothesis.inner_test(tmp_path, arrays)
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(text=CSV_TEXT)
+def test_csv_campaign(tmp_path, text):
+    test_csv_reader_refuses_or_loads.hypothesis.inner_test(tmp_path, text)
+
+
+@pytest.mark.slow
+@CAMPAIGN
+@given(**DAMAGE)
+def test_bvh_campaign(tmp_path, cut, flip, byte):
+    test_bvh_reader_refuses_or_loads_damaged_files.hypothesis.inner_test(tmp_path, cut, flip, byte)
