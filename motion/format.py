@@ -144,9 +144,10 @@ class RobotMotion:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> RobotMotion:
+    def load(cls, path: str | Path, arrays: dict[str, np.ndarray] | None = None) -> RobotMotion:
+        """The motion in ``path`` (``arrays``: the file's arrays when already read)."""
         path = Path(path)
-        arrays = read_npz(path, "RobotMotion")
+        arrays = read_npz(path, "RobotMotion") if arrays is None else arrays
         required = ("fps", "root_pos", "root_quat", "dof_pos", "contact_mask")
         for key in required:
             if key not in arrays:
@@ -270,6 +271,14 @@ def remap_joints(
         else:
             out[:, j] = 0.0 if velocities else defaults.get(name, 0.0)
     return out
+
+
+def renormalised_quat(quat: np.ndarray) -> np.ndarray:
+    """A file's quaternions (T, 4) scaled to unit length when every norm is within
+    ``QUAT_NORM_TOL`` of 1 (stored rounding); otherwise as given, for validation to report
+    the frame."""
+    norm = np.linalg.norm(quat, axis=1, keepdims=True)
+    return quat / norm if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL) else quat
 
 
 def normalized_quat(q: np.ndarray) -> np.ndarray:

@@ -28,6 +28,12 @@ class CheckpointError(ValueError):
     names the file and the field."""
 
 
+def _first_line(exc: Exception) -> str:
+    """An exception's first line, cut to 200 characters: one-line errors from long ones."""
+    text = str(exc).strip()
+    return text.splitlines()[0][:200] if text else ""
+
+
 CHECKPOINT_FIELDS = {"model": dict, "obs_dim": int, "critic_dim": int, "num_terms": int, "config": str}
 
 
@@ -37,9 +43,8 @@ def read_checkpoint(path: Path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 -- torn zips, foreign pickles, refused globals
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise CheckpointError(
-            f"{path}: not a readable checkpoint ({type(exc).__name__}: {first[:200]})"
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {_first_line(exc)})"
         ) from None
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"{path}: a checkpoint is a dict, this file holds a {type(ckpt).__name__}")
@@ -91,9 +96,8 @@ class PolicyController:
         try:
             model.load_state_dict(ckpt["model"])
         except (RuntimeError, KeyError, TypeError) as exc:
-            first = str(exc).strip().splitlines()[0]
             raise CheckpointError(
-                f"{path}: field 'model' does not fit the recorded sizes ({first[:200]})"
+                f"{path}: field 'model' does not fit the recorded sizes ({_first_line(exc)})"
             ) from None
         self._setup(model, train_config, str(ckpt.get("base_qp", "")), residual)
         self.name = ("residual:" if self.residual else "rl:") + str(path)
@@ -251,9 +255,8 @@ def open_onnx(path: Path):
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as exc:  # noqa: BLE001 -- onnxruntime's own exception types
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise CheckpointError(
-            f"{path}: not a readable ONNX model ({type(exc).__name__}: {first[:200]})"
+            f"{path}: not a readable ONNX model ({type(exc).__name__}: {_first_line(exc)})"
         ) from None
 
 

@@ -134,14 +134,13 @@ def test_a_hand_made_beyondmimic_file_is_read_in_the_order_its_bodies_say(tmp_pa
 
 
 def _bm_arrays(m, **changes) -> dict:
-    arrays = {}
-    path_arrays = dict(
+    """Minimal BeyondMimic arrays for ``m``'s frames with ``changes`` (None drops a key)."""
+    arrays = dict(
         fps=np.array([50.0]),
         joint_pos=np.zeros((m.num_frames, 29), dtype=np.float32),
         body_pos_w=np.zeros((m.num_frames, 30, 3), dtype=np.float32),
         body_quat_w=np.tile(np.float32([1, 0, 0, 0]), (m.num_frames, 30, 1)),
     )
-    arrays.update(path_arrays)
     arrays.update(changes)
     return {k: v for k, v in arrays.items() if v is not None}
 

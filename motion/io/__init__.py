@@ -85,12 +85,12 @@ def load_motion(path_or_name: str | Path, **kwargs: Any) -> RobotMotion:
         arrays = read_npz(path, "motion")
         if is_beyondmimic(arrays):
             return read_beyondmimic(path, arrays, **kwargs)
-        return RobotMotion.load(path)
+        return RobotMotion.load(path, arrays)
     if suffix == ".pkl":
         data = safe_load_pickle(path)
         if is_gmr(data):
             return read_gmr(path, data)
-        return read_pbhc(path, **kwargs)
+        return read_pbhc(path, data=data, **kwargs)
     if suffix == ".csv":
         return read_csv(path, **kwargs)
     raise MotionValidationError(

@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, read_npz, remap_joints
+from motion.format import MotionValidationError, RobotMotion, read_npz, remap_joints, renormalised_quat
 from motion.io.csv import G1_29DOF_JOINT_NAMES
-from motion.io.gmr import G1_BODIES, derived_contact_mask
+from motion.io.foreign import motion_with_contacts
+from motion.io.gmr import G1_BODIES
 from robot import rotations
 from robot.config import load_robot_config
 
@@ -137,7 +138,6 @@ def read_beyondmimic(
     path = Path(path)
     arrays = read_npz(path, "BeyondMimic motion") if arrays is None else arrays
     src = f"{path} (BeyondMimic npz)"
-    cfg = load_robot_config()
 
     def fail(name: str, message: str):
         raise MotionValidationError(f"{src}: field '{name}' {message}")
@@ -177,9 +177,7 @@ def read_beyondmimic(
             fail(name, f"is not finite at frame {int(np.argmax(bad))}")
     root_pos = np.ascontiguousarray(body_pos[:, 0])
     root_quat = body_quat[:, 0]
-    norm = np.linalg.norm(root_quat, axis=1, keepdims=True)
-    if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
-        root_quat = root_quat / norm
+    root_quat = renormalised_quat(root_quat)
     meta: dict[str, Any] = {"source_format": "beyondmimic"}
     joints = _named_order(arrays, fail)
     if joints is None:
@@ -211,26 +209,9 @@ def read_beyondmimic(
         if errors:
             meta["fk_error_mm"] = round(1000 * errors[best], 3)
     dof = remap_joints(joint_pos, joints, source=src)
-    contact = arrays.get("contact_mask")
-    if contact is not None:
-        if contact.shape != (n, 2) or contact.dtype.kind not in "fiub":
-            fail("contact_mask", f"must be a numeric (T, 2) array, T = {n}, got {contact.shape}")
-        contact = contact.astype(np.float64)
-    motion = RobotMotion(
-        fps=fps,
-        root_pos=root_pos,
-        root_quat=root_quat,
-        dof_pos=np.ascontiguousarray(dof),
-        contact_mask=np.zeros((n, 2)) if contact is None else contact,
-        joint_names=cfg.joint_names,
-        name=path.stem,
-        meta=meta,
+    return motion_with_contacts(
+        src, fps, root_pos, root_quat, dof, arrays.get("contact_mask"), path.stem, meta
     )
-    motion.validate(src)
-    if contact is None:
-        motion.contact_mask = derived_contact_mask(motion)
-        meta["contact_mask"] = "derived (Eq. 2)"
-    return motion
 
 
 def _unit(quat: np.ndarray) -> np.ndarray:

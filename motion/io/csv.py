@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
+from motion.format import MotionValidationError, RobotMotion, remap_joints, renormalised_quat
 from motion.io.pbhc import pbhc_joint_names
 from robot import rotations
 from robot.config import load_robot_config
@@ -121,9 +121,7 @@ def read_csv(
     data = np.array(rows, dtype=np.float64)
     root_pos = data[:, 0:3]
     quat = rotations.xyzw_to_wxyz(data[:, 3:7])
-    norm = np.linalg.norm(quat, axis=1, keepdims=True)
-    if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
-        quat = quat / norm
+    quat = renormalised_quat(quat)
     dof = data[:, 7:]
     meta: dict = {"source_format": "csv", "csv_dof": num_dof}
     dof = remap_joints(dof, joint_columns(num_dof), source=str(path))

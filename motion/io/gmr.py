@@ -31,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
+from motion.format import MotionValidationError, RobotMotion, remap_joints, renormalised_quat
 from motion.io.csv import joint_columns
+from motion.io.foreign import motion_with_contacts
 from motion.io.safe_pickle import safe_load_pickle
 from robot import rotations
-from robot.config import load_robot_config
 
 __all__ = ["GMR_KEYS", "is_gmr", "read_gmr", "write_gmr", "G1_BODIES"]
 
@@ -67,17 +67,6 @@ def is_gmr(data: Any) -> bool:
     )
 
 
-def derived_contact_mask(motion: RobotMotion) -> np.ndarray:
-    """The paper's Eq. 2 on the ankle-roll links of ``motion`` (the feet PBHC's masks use)."""
-    from motion.contact import pbhc_contact_mask
-    from robot.model import default_robot
-
-    robot = default_robot()
-    feet = robot.config.feet_bodies
-    pos = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, feet)
-    return pbhc_contact_mask(pos)
-
-
 def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
     """A GMR robot-motion pickle as a validated RobotMotion (``data``: the already
     unpickled dict, to spare a second read). Errors name the file and the field; frame
@@ -90,7 +79,6 @@ def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
         raise MotionValidationError(
             f"{src}: expected a dict with keys {list(GMR_KEYS[:4])}, got {type(data).__name__}"
         )
-    cfg = load_robot_config()
 
     def fail(name: str, message: str):
         raise MotionValidationError(f"{src}: field '{name}' {message}")
@@ -127,29 +115,10 @@ def read_gmr(path: str | Path, data: dict | None = None) -> RobotMotion:
     meta: dict[str, Any] = {"source_format": "gmr", "gmr_dof": dof.shape[1]}
     dof = remap_joints(dof, joint_columns(dof.shape[1]), source=src)
     quat = rotations.xyzw_to_wxyz(root_rot)
-    norm = np.linalg.norm(quat, axis=1, keepdims=True)
-    if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
-        quat = quat / norm
-    contact = data.get("contact_mask")
-    if contact is not None:
-        if not isinstance(contact, np.ndarray) or contact.shape != (n, 2) or contact.dtype.kind not in "fiub":
-            fail("contact_mask", f"must be a numeric (T, 2) array, T = {n}")
-        contact = contact.astype(np.float64)
-    motion = RobotMotion(
-        fps=float(fps),
-        root_pos=np.ascontiguousarray(root_pos),
-        root_quat=quat,
-        dof_pos=np.ascontiguousarray(dof),
-        contact_mask=np.zeros((n, 2)) if contact is None else contact,
-        joint_names=cfg.joint_names,
-        name=path.stem,
-        meta=meta,
+    quat = renormalised_quat(quat)
+    return motion_with_contacts(
+        src, float(fps), root_pos, quat, dof, data.get("contact_mask"), path.stem, meta
     )
-    motion.validate(src)  # frames first: Eq. 2 needs valid quaternions
-    if contact is None:
-        motion.contact_mask = derived_contact_mask(motion)
-        meta["contact_mask"] = "derived (Eq. 2)"
-    return motion
 
 
 def write_gmr(motion: RobotMotion, path: str | Path, dof: int = 29) -> Path:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from motion.format import QUAT_NORM_TOL, MotionValidationError, RobotMotion, remap_joints
+from motion.format import MotionValidationError, RobotMotion, remap_joints, renormalised_quat
 from motion.io.safe_pickle import SafeUnpickler, UnsafePickleError, safe_load_pickle
 from robot import rotations
 from robot.config import ROBOTS, assets_dir, load_robot_config
@@ -61,14 +61,15 @@ def _plain_value(value: Any) -> np.ndarray | float | Any:
     return value
 
 
-def read_pbhc_arrays(path: str | Path) -> dict[str, dict[str, np.ndarray | float]]:
+def read_pbhc_arrays(path: str | Path, data: Any = None) -> dict[str, dict[str, np.ndarray | float]]:
     """All motions of a PBHC pickle: ``{motion_name: {field: array or float}}``.
 
     Arrays keep their stored dtype (PBHC stores float32); numbers (``fps``) become floats.
     Use this for fields :func:`read_pbhc` does not carry (``smpl_joints``, ``pose_aa``).
     """
     path = Path(path)
-    data = safe_load_pickle(path)
+    if data is None:
+        data = safe_load_pickle(path)
     if not isinstance(data, dict) or not data:
         raise MotionValidationError(
             f"{path}: expected a non-empty dict {{motion_name: dict}}, got {type(data).__name__}"
@@ -88,7 +89,9 @@ def read_pbhc_arrays(path: str | Path) -> dict[str, dict[str, np.ndarray | float
 _FIELD_TO_PBHC = {"root_pos": "root_trans_offset", "root_quat": "root_rot (xyzw)", "dof_pos": "dof"}
 
 
-def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool = False) -> RobotMotion:
+def read_pbhc(
+    path: str | Path, key: str | None = None, *, clip_to_limits: bool = False, data: Any = None
+) -> RobotMotion:
     """One motion of a PBHC pickle as a validated :class:`RobotMotion`.
 
     ``key`` picks the motion when the file holds several (default: the first). The root
@@ -100,7 +103,7 @@ def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool 
     (``meta['contact_mask'] = 'missing'``). ``meta['pbhc_key']`` holds the motion's key.
     """
     path = Path(path)
-    motions = read_pbhc_arrays(path)
+    motions = read_pbhc_arrays(path, data)
     if key is None:
         key = next(iter(motions))
     elif key not in motions:
@@ -138,9 +141,7 @@ def read_pbhc(path: str | Path, key: str | None = None, *, clip_to_limits: bool 
 
     meta: dict[str, Any] = {"source_format": "pbhc", "pbhc_key": key}
     quat = rotations.xyzw_to_wxyz(arrays["root_rot"])
-    norm = np.linalg.norm(quat, axis=1, keepdims=True)
-    if np.all(np.abs(norm - 1.0) <= QUAT_NORM_TOL):
-        quat = quat / norm
+    quat = renormalised_quat(quat)
     dof = remap_joints(arrays["dof"], pbhc_joints, source=src)
     if clip_to_limits:
         clipped = np.clip(dof, cfg.dof_lower, cfg.dof_upper)
