@@ -164,8 +164,9 @@ def measure_env(
     import torch
 
     from motion.io import load_motion
-    from rl.env import EnvConfig, TrackingEnv, num_actions
+    from rl.env import EnvConfig, TrackingEnv
     from rl.ppo import ActorCritic, PPOConfig
+    from rl.spaces import num_actions
 
     torch.set_num_threads(1)  # as in training: one process per core (2 threads under load: 17x slower)
     motion = load_motion(motion_name)

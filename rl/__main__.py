@@ -10,7 +10,7 @@ from pathlib import Path
 import torch
 
 from rl import rewards as R
-from rl.env import ACTOR_OBS
+from rl.spaces import ACTOR_OBS
 from rl.train import Runner, TrainConfig
 from robot.config_flags import ConfigFlags
 
@@ -78,6 +78,11 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add("--critic-warmup", "teacher_config.critic_warmup", help="critic-only PPO iterations")
     flags.add("--ppo-std", "teacher_config.ppo_std", help="action std when PPO takes over")
     flags.add(
+        "--std-lr",
+        "ppo.std_lr",
+        help="the action std's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
+    )
+    flags.add(
         "--bc-coef",
         "teacher_config.bc_coef",
         help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "
@@ -98,12 +103,13 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         parser.error("give --minutes or --steps")
     if args.teacher and args.residual:
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
+    built = flags.build(args)
     config = replace(
-        flags.build(args),
+        built,
         motion=args.motion,
         dr=bool(args.teacher) if args.dr is None else args.dr,
         actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
-        ppo=replace(TrainConfig().ppo, zero_action_init=args.residual),  # a residual starts as the QP itself
+        ppo=replace(built.ppo, zero_action_init=args.residual),  # a residual starts as the QP itself
     )
     return config, args
 

@@ -7,22 +7,7 @@ a random frame; an episode ends on a fall (PBHC's gravity rule), at the end of t
 (a time-out, bootstrapped), or when a body strays farther than ``theta`` from its
 reference (the termination curriculum).
 
-Actor observation (``actor_layout()``; J = the robot's joints, 23 for the wrist-locked G1),
-per step, concatenated oldest history last:
-``[dof_pos - default (J), dof_vel x 0.05 (J), root_ang_vel (pelvis frame) x 0.25 (3),
-projected_gravity (3), last_action (J)]`` for the current step and the ``history - 1``
-previous ones (newest first), then the phase ``t / T`` (1). With ``actor_obs="reference"``
-the reference of the frame the action is scored against follows (``reference_observation``,
-BeyondMimic's command: its joint positions (J) and velocities x 0.05 (J), and its pelvis
-pose in the robot's pelvis frame, position (3) and the rotation matrix's first two columns
-(6)). Critic observation: the actor observation, then the 24 reference body positions relative to the robot's pelvis in its
-heading frame (72), the root linear velocity in the pelvis frame (3) and the randomised
-physical parameters (8, ``WorldConfig.physical_parameters``; resampled at every episode
-start when domain randomisation is on).
-
-Action: joint-target offsets, ``q* = q_default + 0.25 clip(a, +-100)`` with the config
-gains; in residual mode ``q* = q*_QP + residual_scale * a`` on top of the QP command
-(feed-forward torque and impedance kept), the QP running once per control step.
+Observations and actions: ``rl.spaces``.
 """
 
 from __future__ import annotations
@@ -34,6 +19,16 @@ from scipy.spatial.transform import Rotation
 
 from motion.format import RobotMotion
 from rl import rewards as R
+from rl.spaces import (
+    ACTION_CLIP,
+    ACTION_SCALE,
+    RESIDUAL_SCALE,
+    actor_obs_layout,
+    command_observation,
+    critic_extra_size,
+    proprio_size,
+    proprioception,
+)
 from robot import rotations
 from robot.config import load_robot_config
 from robot.model import default_robot
@@ -42,69 +37,7 @@ from sim.command import State
 from sim.randomization import DomainRandomization
 from sim.world import World, WorldConfig
 
-ACTION_SCALE, ACTION_CLIP, RESIDUAL_SCALE = 0.25, 100.0, 0.05
-ACTOR_OBS = ("pbhc", "reference")
 UPPER_BODIES = ("waist_yaw_link", "waist_roll_link", "torso_link")
-
-
-def num_actions() -> int:
-    """The policy's action size: one joint target per actuated joint of the active robot."""
-    return load_robot_config().num_dof
-
-
-def proprio_size() -> int:
-    """Floats of one step of proprioception (joints, joint velocities, angular velocity,
-    gravity, last action)."""
-    return 3 * num_actions() + 6
-
-
-def reference_obs_size() -> int:
-    return 2 * num_actions() + 9
-
-
-def critic_extra_size() -> int:
-    """The critic's privileged floats: reference bodies (3 each), root velocity, physics."""
-    return 3 * len(load_robot_config().metric_bodies) + 3 + 8
-
-
-def actor_layout(history: int = 5) -> list[tuple[str, int]]:
-    j = num_actions()
-    terms = [
-        ("dof_pos", j),
-        ("dof_vel", j),
-        ("root_ang_vel", 3),
-        ("projected_gravity", 3),
-        ("last_action", j),
-    ]
-    out = []
-    for h in range(history):
-        out += [(f"{name}[t-{h}]", size) for name, size in terms]
-    return out + [("phase", 1)]
-
-
-def actor_obs_layout(history: int = 5, actor_obs: str = "pbhc") -> list[tuple[str, int]]:
-    """Every named block of the actor observation, in order."""
-    if actor_obs not in ACTOR_OBS:
-        raise ValueError(f"actor_obs must be one of {ACTOR_OBS}, not {actor_obs!r}")
-    j = num_actions()
-    extra = [("ref_dof_pos", j), ("ref_dof_vel", j), ("ref_root_pos_local", 3), ("ref_root_rot6d", 6)]
-    return actor_layout(history) + (extra if actor_obs == "reference" else [])
-
-
-def reference_observation(
-    root_pos: np.ndarray,
-    root_quat: np.ndarray,
-    ref_root_pos: np.ndarray,
-    ref_root_quat: np.ndarray,
-    ref_dof_pos: np.ndarray,
-    ref_dof_vel: np.ndarray,
-) -> np.ndarray:
-    """(N, reference_obs_size()): the reference joints, and the reference pelvis pose seen from
-    the robot's pelvis (``R^T (p_ref - p)`` and the first two columns of ``R^T R_ref``)."""
-    pos = rotations.rotate_inverse(root_quat, ref_root_pos - root_pos)
-    rel = rotations.multiply(rotations.conjugate(root_quat), ref_root_quat)
-    rot6d = rotations.to_matrix(rel)[..., :, :2].reshape(*rel.shape[:-1], 6)
-    return np.concatenate([ref_dof_pos, 0.05 * ref_dof_vel, pos, rot6d], axis=-1)
 
 
 @dataclass
@@ -126,23 +59,6 @@ class EnvConfig:
     # dynamically feasible version of the clip (``kungfubot motion optimize``); same duration
     teacher_motion: str = ""
     seed: int = 0
-
-
-def proprioception(
-    state: State | BatchState, last_action: np.ndarray, default_dof_pos: np.ndarray
-) -> np.ndarray:
-    """One step of the actor's proprioception (``proprio_size()`` floats, per world for a
-    ``BatchState``; layout in the module doc)."""
-    return np.concatenate(
-        [
-            state.dof_pos - default_dof_pos,
-            0.05 * state.dof_vel,
-            0.25 * state.root_ang_vel_local,
-            state.projected_gravity,
-            last_action,
-        ],
-        axis=-1,
-    )
 
 
 def _rot_angle(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -297,19 +213,16 @@ class TrackingEnv:
         n = self.config.num_envs
         phase = (self.frame / max(self.T - 1, 1))[:, None]
         blocks = [self.history.reshape(n, -1), phase]
-        if self.config.actor_obs == "reference":
-            k = np.minimum(self.frame + 1, self.T - 1)  # the frame this step's action is scored on
-            bs, ref = self.batch_state, self.ref
-            blocks.append(
-                reference_observation(
-                    bs.root_pos,
-                    bs.root_quat,
-                    ref.root_pos[k],
-                    ref.root_quat[k],
-                    ref.dof_pos[k],
-                    self.ref_dof_vel[k],
-                )  # fmt: skip
-            )
+        bs = self.batch_state
+        # the frame this step's action is scored on is the next one
+        blocks += command_observation(
+            self.config.actor_obs,
+            bs.root_pos,
+            bs.root_quat,
+            self.ref,
+            self.ref_dof_vel,
+            lambda s: np.minimum(self.frame + 1 + int(round(s / self.dt)), self.T - 1),
+        )
         obs = np.concatenate(blocks, axis=1)
         critic = np.concatenate([obs, self._critic_extra()], axis=1)
         return obs.astype(np.float32), critic.astype(np.float32)

@@ -11,7 +11,8 @@ import gymnasium as gym
 import numpy as np
 
 from motion.format import RobotMotion
-from rl.env import EnvConfig, TrackingEnv, num_actions
+from rl.env import EnvConfig, TrackingEnv
+from rl.spaces import num_actions
 
 
 class TrackingGymEnv(gym.Env):

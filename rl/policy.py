@@ -9,16 +9,16 @@ import numpy as np
 import torch
 
 from motion.format import RobotMotion
-from rl.env import (
+from rl.ppo import ActorCritic, PPOConfig
+from rl.spaces import (
     ACTION_CLIP,
     ACTION_SCALE,
     RESIDUAL_SCALE,
+    command_observation,
     proprio_size,
     proprioception,
     reference_obs_size,
-    reference_observation,
 )
-from rl.ppo import ActorCritic, PPOConfig
 from robot.config import load_robot_config, robot_name
 from sim.command import Command, CommandError, State
 
@@ -115,7 +115,7 @@ class PolicyController:
         self.model.eval()
         self.residual = bool(train_config["residual"]) if residual is None else residual
         self.actor_obs = str(train_config.get("actor_obs", "pbhc"))
-        extra = reference_obs_size() if self.actor_obs == "reference" else 0
+        extra = reference_obs_size(self.actor_obs)
         self.history = (int(model.obs_norm.mean.shape[0]) - 1 - extra) // proprio_size()
         cfg = load_robot_config()
         self.default, self.kp, self.kd = cfg.default_dof_pos, cfg.kp, cfg.kd
@@ -149,19 +149,15 @@ class PolicyController:
             self.buffer[0] = proprioception(state, self.last_action, self.default)
         self._fresh = False
         blocks = [self.buffer.ravel(), [min(t / self.length, 1.0)]]
-        if self.actor_obs == "reference":  # the frame the action is scored on, as in the env
-            m = self.motion
-            k = min(int(round(t * m.fps)) + 1, m.num_frames - 1)
-            blocks.append(
-                reference_observation(
-                    state.root_pos,
-                    state.root_quat,
-                    m.root_pos[k],
-                    m.root_quat[k],
-                    m.dof_pos[k],
-                    self.ref_dof_vel[k],
-                )  # fmt: skip
-            )
+        m = self.motion  # the frame the action is scored on, as in the env
+        blocks += command_observation(
+            self.actor_obs,
+            state.root_pos,
+            state.root_quat,
+            m,
+            self.ref_dof_vel,
+            lambda s: min(int(round((t + s) * m.fps)) + 1, m.num_frames - 1),
+        )
         obs = np.concatenate(blocks).astype(np.float32)
         if not np.isfinite(obs).all():
             bad = np.flatnonzero(~np.isfinite(obs))
@@ -264,7 +260,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path) -> Path:
     """The deterministic actor (observation normalisation included) as ONNX, input
     ``actor_obs`` (1, obs_dim), output ``action`` (1, J) (the robot's joints), and
     ``out.json`` with its layout."""
-    from rl.env import actor_obs_layout
+    from rl.spaces import actor_obs_layout
 
     controller = PolicyController(checkpoint)
 

@@ -35,6 +35,9 @@ class PPOConfig:
     max_lr: float = 1e-2
     desired_kl: float = 0.01
     init_std: float = 0.8
+    # > 0: the action std's own Adam rate, outside the KL-adaptive one. After a hand-over the
+    # adaptive rate sits near 1e-6 (docs/teacher.md) and holds the std where it was set
+    std_lr: float = 0.0
     zero_action_init: bool = False  # last actor layer at zero: the first policy's mean is 0
     actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (768, 512, 128)
@@ -127,7 +130,11 @@ def gae(
 class PPO:
     def __init__(self, model: ActorCritic, config: PPOConfig):
         self.model, self.config = model, config
-        self.optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
+        groups: list = list(model.parameters())  # one group: the optimiser state of older runs loads
+        if config.std_lr > 0:
+            rest = [p for name, p in model.named_parameters() if name != "log_std"]
+            groups = [{"params": rest}, {"params": [model.log_std], "lr": config.std_lr}]
+        self.optimizer = torch.optim.Adam(groups, lr=config.lr, foreach=True)
         self.lr = config.lr
 
     def update(
@@ -187,8 +194,7 @@ class PPO:
                     self.lr = max(c.min_lr, self.lr / 1.5)
                 elif actor and 0.0 < kl < c.desired_kl / 2.0:
                     self.lr = min(c.max_lr, self.lr * 1.5)
-                for group in self.optimizer.param_groups:
-                    group["lr"] = self.lr
+                self.optimizer.param_groups[0]["lr"] = self.lr
                 self.optimizer.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(model.parameters(), c.max_grad_norm)

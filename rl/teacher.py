@@ -146,7 +146,7 @@ class LabelledQP:
         self.stats = self.qp.stats
 
     def act(self, state, t: float) -> Command:
-        from rl.env import ACTION_SCALE
+        from rl.spaces import ACTION_SCALE
 
         command = self.qp.act(state, t)
         action = action_for_command(

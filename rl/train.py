@@ -26,8 +26,9 @@ from tqdm import tqdm
 
 from rl import checkpoint
 from rl import rewards as R
-from rl.env import EnvConfig, TrackingEnv, num_actions
+from rl.env import EnvConfig, TrackingEnv
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
+from rl.spaces import num_actions
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
 
@@ -43,7 +44,7 @@ class TrainConfig:
     dr: bool = False
     pushes: bool = False  # with dr: PBHC's random pushes (0.1 m/s every 5-10 s)
     body_pos_frame: str = "world"  # rl.rewards.BODY_POS_FRAMES
-    actor_obs: str = "pbhc"  # rl.env.ACTOR_OBS
+    actor_obs: str = "pbhc"  # rl.spaces.ACTOR_OBS
     teacher: str = ""  # "qp": DAgger from the QP, then PPO (rl.teacher)
     teacher_motion: str = ""  # the motion the teacher's QP tracks ("": MOTION itself; rl.env.EnvConfig)
     eval_every: int = 0  # iterations between evaluations (0: none); eval/* columns of progress.csv

@@ -313,9 +313,9 @@ def _policy_files() -> tuple[bytes, bytes, str]:
     import torch
 
     from rl import rewards as R
-    from rl.env import actor_obs_layout, critic_extra_size, num_actions
     from rl.policy import export_onnx
     from rl.ppo import ActorCritic, PPOConfig
+    from rl.spaces import actor_obs_layout, critic_extra_size, num_actions
 
     obs_dim = sum(size for _, size in actor_obs_layout(5, "pbhc"))
     model = ActorCritic(obs_dim, obs_dim + critic_extra_size(), num_actions(), len(R.TERM_NAMES), PPOConfig())

@@ -8,8 +8,9 @@ import torch
 
 from motion.io import load_motion
 from rl import rewards as R
-from rl.env import EnvConfig, TrackingEnv, actor_layout, critic_extra_size, proprio_size
+from rl.env import EnvConfig, TrackingEnv
 from rl.ppo import gae
+from rl.spaces import actor_layout, critic_extra_size, proprio_size
 
 
 def test_adaptive_sigma_is_non_increasing_and_follows_the_ema():
@@ -327,3 +328,34 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
     }
     with pytest.raises(ValueError, match="flat record"):  # the layout before the groups
         qp_config_from_json(json.dumps(flat))
+
+
+def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
+    """After a hand-over the KL-adaptive rate is ~1e-6; ``std_lr`` lets the action std move
+    anyway. Advantages that reward actions near the mean must shrink the std, and only it."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    torch.manual_seed(0)
+    config = PPOConfig(lr=1e-8, min_lr=1e-8, max_lr=1e-8, std_lr=1e-2, init_std=0.3, entropy_coef=0.0)
+    model = ActorCritic(4, 5, 2, 1, config)
+    ppo = PPO(model, config)
+    obs, critic = torch.randn(256, 4), torch.randn(256, 5)
+    with torch.no_grad():
+        dist = model.distribution_normalized(obs)
+        actions = dist.sample()
+        logp = dist.log_prob(actions).sum(-1)
+        mu, sigma = dist.mean, dist.stddev
+    closeness = -((actions - mu) / sigma).pow(2).sum(-1, keepdim=True)  # near the mean: better
+    batch = dict(
+        obs=obs, critic_obs=critic, actions=actions, logp=logp, mu=mu, sigma=sigma,
+        advantages=closeness, values=torch.zeros(256, 1), returns=torch.zeros(256, 1),
+    )  # fmt: skip
+    weights = [p.detach().clone() for p in model.actor.parameters()]
+    std_before = model.log_std.detach().exp().clone()
+    ppo.update(batch)
+    std_after = model.log_std.detach().exp()
+    assert (std_after < 0.95 * std_before).all()  # 20 Adam steps of 1e-2 on log std: about -18 %
+    moved = max(
+        float((p.detach() - w).abs().max()) for p, w in zip(model.actor.parameters(), weights, strict=True)
+    )
+    assert moved < 1e-6

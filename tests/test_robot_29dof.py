@@ -78,8 +78,9 @@ def test_env_training_and_policy_follow_the_joint_list(tmp_path, g1_29dof, monke
     """On the 29-DoF G1 the PBHC env observes and acts on 29 joints, a training runs end to
     end and its policy drives the 29 joints; on the other robot the checkpoint is refused
     with a message that names the flag."""
-    from rl.env import EnvConfig, TrackingEnv, proprio_size
+    from rl.env import EnvConfig, TrackingEnv
     from rl.policy import PolicyController
+    from rl.spaces import proprio_size
     from rl.train import Runner, TrainConfig
     from sim.rollout import rollout
 

@@ -9,14 +9,8 @@ import pytest
 import torch
 
 from rl import rewards as R
-from rl.env import (
-    ACTION_SCALE,
-    EnvConfig,
-    TrackingEnv,
-    actor_obs_layout,
-    reference_obs_size,
-    reference_observation,
-)
+from rl.env import EnvConfig, TrackingEnv
+from rl.spaces import ACTION_SCALE, actor_obs_layout, reference_obs_size, reference_observation
 from rl.teacher import DaggerDataset, action_for_command, command_torque, teacher_share
 from sim.command import Command
 
@@ -116,19 +110,30 @@ def test_reference_observation_is_zero_error_at_the_reference_and_rotates_with_t
     np.testing.assert_allclose(ahead[46:49], [0.0, -1.0, 0.0], atol=1e-12)
 
 
-def test_reference_actor_observation_is_the_same_in_the_env_and_the_controller():
+@pytest.mark.parametrize("actor_obs", ["reference", "preview"])
+def test_reference_actor_observation_is_the_same_in_the_env_and_the_controller(actor_obs):
     from motion.io import load_motion
     from rl.policy import PolicyController
     from rl.ppo import ActorCritic, PPOConfig
+    from rl.spaces import PREVIEW_SECONDS
 
     motion = load_motion("slow_squat")
-    env = TrackingEnv(motion, EnvConfig(num_envs=1, rsi=False, actor_obs="reference"))
-    assert env.obs_dim == sum(size for _, size in actor_obs_layout(5, "reference"))
+    env = TrackingEnv(motion, EnvConfig(num_envs=1, rsi=False, actor_obs=actor_obs))
+    layout = actor_obs_layout(5, actor_obs)
+    assert env.obs_dim == sum(size for _, size in layout)
     obs, _ = env.reset()
+    if actor_obs == "preview":  # each preview block is the reference that far after the scored frame
+        starts = np.cumsum([0] + [size for _, size in layout])
+        names = [name for name, _ in layout]
+        for s in PREVIEW_SECONDS:
+            i = names.index(f"ref_dof_pos[+{s}s]")
+            frame = min(1 + int(round(s / env.dt)), env.T - 1)
+            np.testing.assert_allclose(obs[0, starts[i] : starts[i + 1]], env.ref.dof_pos[frame], atol=1e-6)
+            assert not np.allclose(env.ref.dof_pos[frame], env.ref.dof_pos[1])  # the clip moves by then
     model = ActorCritic(env.obs_dim, env.critic_dim, 23, env.num_terms, PPOConfig())
     seen = []
     model.act_deterministic = lambda o: (seen.append(o.numpy()[0].copy()), torch.zeros(1, 23))[1]
-    controller = PolicyController.from_model(model, {"residual": False, "actor_obs": "reference"})
+    controller = PolicyController.from_model(model, {"residual": False, "actor_obs": actor_obs})
     controller.reset(env.ref, env.states[0])
     for k in range(3):
         controller.act(env.states[0], k * env.dt)
