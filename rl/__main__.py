@@ -43,7 +43,8 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "--body-frame",
         "body_pos_frame",
         choices=R.BODY_POS_FRAMES,
-        help="frame of the body-position rewards: PBHC's world frame, or relative to the root (as E_mpbpe)",
+        help="frame of the body-position rewards: PBHC's world frame, relative to the root (as E_mpbpe), or "
+        "mixed (the body relative to the root, the feet in the world)",
     )
     flags.add(
         "--teacher",

@@ -150,7 +150,7 @@ class Curricula:
         self.episodes = int(state.get("episodes", 0))
 
 
-BODY_POS_FRAMES = ("world", "root")
+BODY_POS_FRAMES = ("world", "root", "mixed")
 
 
 def tracking_errors(
@@ -166,18 +166,20 @@ def tracking_errors(
 
     ``body_pos_frame`` "world" is PBHC's (world positions); "root" compares positions
     relative to each motion's own root body (index 0), as E_mpbpe does, so a drift of the
-    whole body costs nothing in the three position terms.
+    whole body costs nothing in the three position terms; "mixed" scores the upper and lower
+    body relative to the root and the feet in the world, so the pose is scored as E_mpbpe
+    does and where the robot stands (its steps, E_g-mpbpe) still counts.
     """
-    error = s["body_pos"] - s["ref_body_pos"]
-    if body_pos_frame == "root":
-        error = error - error[:, :1]
-    elif body_pos_frame != "world":
+    if body_pos_frame not in BODY_POS_FRAMES:
         raise ValueError(f"body_pos_frame must be one of {BODY_POS_FRAMES}, not {body_pos_frame!r}")
+    world_error = s["body_pos"] - s["ref_body_pos"]
+    error = world_error if body_pos_frame == "world" else world_error - world_error[:, :1]
     dist2 = np.sum(error**2, axis=-1)
+    feet_dist2 = np.sum((world_error if body_pos_frame == "mixed" else error)[:, feet] ** 2, axis=-1)
     return {
         "body_pos_upper": dist2[:, upper].mean(axis=1),
         "body_pos_lower": dist2[:, lower].mean(axis=1),
-        "feet_pos": dist2[:, feet].mean(axis=1),
+        "feet_pos": feet_dist2.mean(axis=1),
         "body_rot": s["body_rot_angle"].mean(axis=1),
         "body_lin_vel": np.sum((s["body_vel"] - s["ref_body_vel"]) ** 2, axis=-1).mean(axis=1),
         "body_ang_vel": np.sum((s["body_ang_vel"] - s["ref_body_ang_vel"]) ** 2, axis=-1).mean(axis=1),

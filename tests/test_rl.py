@@ -276,9 +276,11 @@ def test_root_frame_body_rewards_ignore_a_whole_body_shift():
     }
     world = R.tracking_errors(s, upper, ~upper, feet, "world")
     root = R.tracking_errors(s, upper, ~upper, feet, "root")
+    mixed = R.tracking_errors(s, upper, ~upper, feet, "mixed")
     for name in ("body_pos_upper", "body_pos_lower", "feet_pos"):
         assert world[name][0] == pytest.approx(0.01)
         assert root[name][0] == pytest.approx(0.0, abs=1e-15)
+        assert mixed[name][0] == pytest.approx(0.01 if name == "feet_pos" else 0.0, abs=1e-15)
     s["body_pos"] = s["body_pos"].copy()
     s["body_pos"][0, 20] += [0.0, 0.0, 0.2]  # one upper-body point 20 cm off its pose
     root = R.tracking_errors(s, upper, ~upper, feet, "root")
