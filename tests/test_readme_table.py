@@ -33,6 +33,11 @@ ROWS = [
         "**taught by the QP, randomised world, root-frame rewards**",
         "rl:{results}/teacher_horse_stance_dr_root/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, root-frame rewards, 60 min**",
+        "rl:{results}/teacher_horse_stance_root60/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
     ("human_squat", "`qp`", "qp"),
