@@ -383,6 +383,8 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         contact_mask=stance.astype(float),
     )
     report = _report(robot, problem, ref, out, forces, stance, windows, source)
+    # a controller may take this motion's steps as they are (wbc.schedule: no swing skipping)
+    out.meta = {**ref.meta, "dynamically_feasible": report.feasible}
     report.seconds = time.perf_counter() - started
     return out, forces.reshape(n, len(problem.feet), CORNERS, 3), report
 

@@ -43,6 +43,7 @@ def test_a_feasible_clip_comes_back_itself_and_obeys_mujocos_dynamics(squat, rob
     out, forces, report = optimize(squat, CONFIG)
     assert report.feasible and all(w.success for w in report.windows)
     assert report.distance_mm_mean < 1.0
+    assert out.meta["dynamically_feasible"] is True  # the QP then takes its steps as they are
     root, tau = inverse_dynamics(out, forces, _soles(robot, CONFIG))
     assert np.abs(root).max() < 1e-6
     assert (np.abs(tau) <= CONFIG.torque_margin * robot.config.effort_limit + 1e-6).all()

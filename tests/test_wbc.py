@@ -682,6 +682,10 @@ def test_an_infeasible_reference_step_is_not_taken(shared_data):
     trajs = [rollout(skipped, motion, seed=seed, init_dof_noise=0.02) for seed in range(3)]
     assert skipped.schedule.skipped_swings == [(1, 190, 212)]
     assert skipped.schedule.stance[190:212, 1].all() and not skipped.schedule.stance[75:95, 1].any()
+    trusted = QPController()  # the same clip marked as `motion optimize` marks its output
+    feasible = replace(motion.resample(50.0), meta={**motion.meta, "dynamically_feasible": True})
+    trusted.reset(feasible, World().reset(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0]))
+    assert trusted.schedule.skipped_swings == [] and not trusted.schedule.stance[195:205, 1].any()
     assert [traj.elr for traj in trajs] == [1.0, 1.0, 1.0]
     weight = skipped.robot.mass * 9.81
     assert (trajs[0].foot_force[192:210, 1] > 0.1 * weight).all()  # held down, loaded

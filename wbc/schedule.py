@@ -52,9 +52,14 @@ class ContactSchedule:
         return stance.astype(float)
 
     def _infeasible_swings(self, motion: RobotMotion, robot: RobotModel) -> list[tuple[int, int, int]]:
-        """``infeasible_swings`` on the reference's own ZMP (``motion.feasibility``)."""
+        """``infeasible_swings`` on the reference's own ZMP (``motion.feasibility``). None for
+        a reference ``kungfubot motion optimize`` made dynamically feasible: its swings are the
+        plan's, and the rule's accelerations (a 5-point stencil) smear the plan's touch-down
+        impulses into the frames before them (docs/optimize.md)."""
         cfg = self.config
         if cfg.skip_swing_zmp <= 0.0 and cfg.skip_swing_share <= 0.0:
+            return []
+        if motion.meta.get("dynamically_feasible"):
             return []
         outside = check_feasibility(motion, robot).zmp_outside_m
         return infeasible_swings(
