@@ -40,6 +40,11 @@ ROWS = [
     ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
+    (
+        "Hooks_punch",
+        "**taught by the QP, mixed-frame rewards**",
+        "rl:{results}/teacher_hooks_mixed40/best.pt",
+    ),
     ("human_squat", "`qp`", "qp"),
     ("Charleston_dance", "`qp`", "qp"),
     (
