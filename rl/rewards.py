@@ -175,7 +175,7 @@ def tracking_errors(
     world_error = s["body_pos"] - s["ref_body_pos"]
     error = world_error if body_pos_frame == "world" else world_error - world_error[:, :1]
     dist2 = np.sum(error**2, axis=-1)
-    feet_dist2 = np.sum((world_error if body_pos_frame == "mixed" else error)[:, feet] ** 2, axis=-1)
+    feet_dist2 = np.sum(world_error[:, feet] ** 2, axis=-1) if body_pos_frame == "mixed" else dist2[:, feet]
     return {
         "body_pos_upper": dist2[:, upper].mean(axis=1),
         "body_pos_lower": dist2[:, lower].mean(axis=1),
