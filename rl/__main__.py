@@ -91,6 +91,17 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     )
     flags.add("--explore-std", "teacher_config.explore_std", help="noise on DAgger's executed actions (DART)")
     flags.add("--eval-every", "eval_every", help="iterations between evaluations (0: none)")
+    parser.add_argument(
+        "--eval-dr",
+        action=argparse.BooleanOptionalAction,
+        help="evaluations also in two randomised worlds; best.pt must hold there too (default: as --dr)",
+    )
+    flags.add(
+        "--actor-ema",
+        "actor_ema",
+        help="decay per PPO iteration of an average of the actor's weights, evaluated beside the actor; "
+        "best.pt takes whichever scores better (0: off)",
+    )
     flags.add("--workers", "workers", help="env worker processes (the QP labels run in them too)")
     flags.add("--seed", "seed")
     parser.add_argument(
@@ -109,6 +120,7 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         built,
         motion=args.motion,
         dr=bool(args.teacher) if args.dr is None else args.dr,
+        eval_dr=args.eval_dr,
         actor_obs=args.actor_obs or ("reference" if args.teacher else "pbhc"),
         ppo=replace(built.ppo, zero_action_init=args.residual),  # a residual starts as the QP itself
     )

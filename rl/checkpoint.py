@@ -8,6 +8,7 @@ the random streams (trainer, env, torch) and, for a residual, its base QP's conf
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 from dataclasses import asdict
@@ -22,8 +23,8 @@ if TYPE_CHECKING:
     from rl.train import Runner
 
 
-def save(runner: Runner) -> Path:
-    path = runner.out / "model.pt"
+def save(runner: Runner, path: Path | None = None) -> Path:
+    path = path or runner.out / "model.pt"
     partial = path.with_suffix(".pt.partial")  # written whole, then renamed: never half a checkpoint
     torch.save(
         {
@@ -44,6 +45,7 @@ def save(runner: Runner) -> Path:
             "config": json.dumps(asdict(runner.config), default=str),
             "base_qp": base_qp_record(runner),
             "rng": rng_states(runner),
+            **({"actor_ema": runner.ema_actor.state_dict()} if runner.ema_actor is not None else {}),
         },
         partial,
     )
@@ -90,6 +92,9 @@ def load(runner: Runner, path: Path) -> None:
     if "rng" in ckpt:
         set_rng_states(runner, ckpt["rng"])
     runner.phase = str(ckpt.get("phase", "ppo"))
+    if "actor_ema" in ckpt:
+        runner.ema_actor = copy.deepcopy(runner.model.actor).requires_grad_(False)
+        runner.ema_actor.load_state_dict(ckpt["actor_ema"])
     runner.phase_iterations = int(ckpt.get("phase_iterations", 0))
     if runner.config.teacher and runner.phase != "dagger":
         runner.env.set_labelling(runner.config.teacher_config.bc_coef > 0)
@@ -108,13 +113,25 @@ def load(runner: Runner, path: Path) -> None:
         runner.best = best_evaluation(kept)  # best.pt is replaced only by a better evaluation
 
 
-def best_evaluation(lines: list[str]) -> tuple[float, float] | None:
-    """The best ``(ELR, -E_mpbpe)`` of a progress log's evaluation rows (header first)."""
+def evaluation_score(row: dict, prefix: str = "eval/") -> tuple[float, float, float]:
+    """How evaluations rank for best.pt: the lower of the nominal and the randomised worlds'
+    ELR (the nominal one where there was no randomised evaluation), then the nominal ELR,
+    then the lower nominal E_mpbpe."""
+    elr = float(row[f"{prefix}elr"])
+    elr_dr = row.get(f"{prefix}elr_dr")
+    robust = min(elr, float(elr_dr)) if elr_dr not in (None, "") else elr
+    return (robust, elr, -float(row[f"{prefix}E_mpbpe_mm"]))
+
+
+def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
+    """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
+    over the actor's and the weight average's (``eval_ema/``) evaluations."""
     import csv
 
     best = None
     for row in csv.DictReader(lines):
-        if row.get("eval/elr"):
-            score = (float(row["eval/elr"]), -float(row["eval/E_mpbpe_mm"]))
-            best = score if best is None or score > best else best
+        for prefix in ("eval/", "eval_ema/"):
+            if row.get(f"{prefix}elr"):
+                score = evaluation_score(row, prefix)
+                best = score if best is None or score > best else best
     return best

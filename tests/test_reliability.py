@@ -256,6 +256,16 @@ def test_a_resumed_training_keeps_its_best_evaluation():
         "30,ppo,1.0,29.5\n",
         "40,ppo,0.9,20.0\n",
     ]
-    assert best_evaluation(lines) == (1.0, -29.5)
-    assert best_evaluation(lines[:3]) == (0.5, -40.0)
+    assert best_evaluation(lines) == (1.0, 1.0, -29.5)
+    assert best_evaluation(lines[:3]) == (0.5, 0.5, -40.0)
     assert best_evaluation(lines[:1]) is None
+    # with randomised-world evaluations, the one that holds there too wins; an average's
+    # (eval_ema/) evaluations compete with the actor's
+    lines = [
+        "iteration,phase,eval/elr,eval/E_mpbpe_mm,eval/elr_dr,eval_ema/elr,eval_ema/E_mpbpe_mm,eval_ema/elr_dr\n",
+        "10,ppo,1.0,20.0,0.6,,,\n",
+        "20,ppo,1.0,30.0,1.0,,,\n",
+        "30,ppo,1.0,31.0,0.5,1.0,25.0,1.0\n",
+    ]
+    assert best_evaluation(lines) == (1.0, 1.0, -25.0)
+    assert best_evaluation(lines[:3]) == (1.0, 1.0, -30.0)

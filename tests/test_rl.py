@@ -361,3 +361,51 @@ def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
         float((p.detach() - w).abs().max()) for p, w in zip(model.actor.parameters(), weights, strict=True)
     )
     assert moved < 1e-6
+
+
+def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path):
+    """``actor_ema``: after each PPO update the average moves by (1 - decay) towards the
+    actor; an evaluation rates the average beside the actor (and, with ``eval_dr``, both
+    in randomised worlds too), and best.pt holds the weights of whichever scored better
+    while the run's own actor is left as the optimiser moved it."""
+    from rl.train import Runner, TrainConfig
+
+    out = tmp_path / "run"
+    config = TrainConfig(
+        motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=16, actor_ema=0.75, eval_dr=True
+    )
+    runner = Runner(config, out)
+    runner.train(progress=False)  # one PPO update: the average starts as that actor
+    assert runner.ema_actor is not None
+    start = [p.detach().clone() for p in runner.ema_actor.parameters()]
+    with torch.no_grad():
+        for p in runner.model.actor.parameters():
+            p.add_(torch.randn_like(p))
+    runner._update_ema()
+    for average, begun, actor in zip(
+        runner.ema_actor.parameters(), start, runner.model.actor.parameters(), strict=True
+    ):
+        torch.testing.assert_close(average, 0.75 * begun + 0.25 * actor)
+    actor_before = copy_state(runner.model.actor)
+    row: dict = {}
+    runner._evaluate_and_select(row)
+    assert {"eval/elr", "eval/elr_dr", "eval/E_mpbpe_dr_mm", "eval_ema/elr", "eval_ema/elr_dr"} <= set(row)
+    assert 0.0 < row["eval/elr_dr"] <= 1.0
+    for key, value in copy_state(runner.model.actor).items():
+        torch.testing.assert_close(value, actor_before[key])  # evaluation swaps weights back
+    saved = torch.load(out / "best.pt", weights_only=True)["model"]
+    winner = copy_state(runner.ema_actor) if row["best"] == "ema" else actor_before
+    loser = actor_before if row["best"] == "ema" else copy_state(runner.ema_actor)
+    first = next(iter(winner))
+    torch.testing.assert_close(saved[f"actor.{first}"], winner[first])
+    assert not torch.allclose(saved[f"actor.{first}"], loser[first])
+    # a resumed run takes the average up where it was
+    again = Runner(config, out)
+    runner.save()
+    again.load(out / "model.pt")
+    for a, b in zip(again.ema_actor.parameters(), runner.ema_actor.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def copy_state(module: torch.nn.Module) -> dict:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
