@@ -110,28 +110,6 @@ def load(runner: Runner, path: Path) -> None:
         lines = log.read_text().splitlines(keepends=True)
         kept = [lines[0]] + [r for r in lines[1:] if int(r.split(",", 1)[0]) <= runner.iteration]
         log.write_text("".join(kept))
+        from rl.evaluation import best_evaluation
+
         runner.best = best_evaluation(kept)  # best.pt is replaced only by a better evaluation
-
-
-def evaluation_score(row: dict, prefix: str = "eval/") -> tuple[float, float, float]:
-    """How evaluations rank for best.pt: the lower of the nominal and the randomised worlds'
-    ELR (the nominal one where there was no randomised evaluation), then the nominal ELR,
-    then the lower nominal E_mpbpe."""
-    elr = float(row[f"{prefix}elr"])
-    elr_dr = row.get(f"{prefix}elr_dr")
-    robust = min(elr, float(elr_dr)) if elr_dr not in (None, "") else elr
-    return (robust, elr, -float(row[f"{prefix}E_mpbpe_mm"]))
-
-
-def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
-    """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
-    over the actor's and the weight average's (``eval_ema/``) evaluations."""
-    import csv
-
-    best = None
-    for row in csv.DictReader(lines):
-        for prefix in ("eval/", "eval_ema/"):
-            if row.get(f"{prefix}elr"):
-                score = evaluation_score(row, prefix)
-                best = score if best is None or score > best else best
-    return best

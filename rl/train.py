@@ -11,12 +11,11 @@ step count, iteration, optimiser state and sigma carry on.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import csv
 import dataclasses
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from tqdm import tqdm
 from rl import checkpoint
 from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
+from rl.evaluation import Evaluation
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
 from rl.spaces import num_actions
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
@@ -60,10 +60,6 @@ class TrainConfig:
 
 
 TIMING_PARTS = ("physics", "env", "inference", "teacher", "update")
-EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's seeds 0..N-1
-EVAL_DR_WORLDS = (
-    2  # randomised worlds of an evaluation with eval_dr, drawn as the bench draws seed EVAL_SEED + i
-)
 
 
 class Runner:
@@ -108,12 +104,12 @@ class Runner:
             self.learner = copy.deepcopy(self.model.actor) if tc.average > 0 else None
             learner = self.learner if self.learner is not None else self.model.actor
             self.clone_optimizer = torch.optim.Adam(learner.parameters(), lr=tc.lr)
-        self._eval_world = None
+        self.evaluation = Evaluation(self)
         # wall time of the current iteration by part: physics (mj_step), env (its Python),
         # inference (networks and storage while collecting), teacher (QP labels), update
         # (PPO or the regression); benchmarks.perf --train prints it per sample
         self.timing = dict.fromkeys(TIMING_PARTS, 0.0)
-        self.best: tuple | None = None  # checkpoint.evaluation_score of the best evaluation so far
+        self.best: tuple | None = None  # rl.evaluation.evaluation_score of the best evaluation so far
         self.ema_actor: torch.nn.Module | None = None  # the actor_ema average (PPO phase only)
         out.mkdir(parents=True, exist_ok=True)
 
@@ -251,90 +247,6 @@ class Runner:
         mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
         return obs, critic, episode_lengths, mean_errors, executed / (n * self.config.steps_per_env)
 
-    @property
-    def evaluates_dr(self) -> bool:
-        return self.config.dr if self.config.eval_dr is None else self.config.eval_dr
-
-    def evaluate(self, prefix: str = "eval/") -> dict[str, float]:
-        """The deterministic actor on the whole clip from its first frame (the bench's 0.02 rad
-        joint noise drawn by ``EVAL_SEED``, not a bench seed; nominal world): ELR and the
-        bench's position errors; with ``evaluates_dr`` also the mean ELR and E_mpbpe in
-        ``EVAL_DR_WORLDS`` randomised worlds drawn as the bench draws seeds ``EVAL_SEED + i``
-        (fresh worlds each time, so every evaluation meets the same torque noise)."""
-        from motion.metrics import tracking_metrics
-        from rl.policy import PolicyController
-        from sim.randomization import DomainRandomization
-        from sim.rollout import rollout
-        from sim.world import World
-
-        if self._eval_world is None:
-            self._eval_world = World()
-        controller = PolicyController.from_model(
-            self.model, asdict(self.config), checkpoint.base_qp_record(self)
-        )
-        traj = rollout(controller, self.motion, seed=EVAL_SEED, world=self._eval_world, init_dof_noise=0.02)
-        metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()
-        row = {
-            f"{prefix}elr": traj.elr,
-            **{f"{prefix}{k}": metrics[k] for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")},
-        }
-        if self.evaluates_dr:
-            elrs, errors = [], []
-            for i in range(EVAL_DR_WORLDS):
-                rng = np.random.default_rng(
-                    10_000 + EVAL_SEED + i
-                )  # as benchmarks.bench draws a seed's world
-                world = World(world_config=DomainRandomization().sample(rng, self.motion.duration))
-                traj = rollout(controller, self.motion, seed=EVAL_SEED + i, world=world, init_dof_noise=0.02)
-                elrs.append(traj.elr)
-                errors.append(tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"])
-            row.update(
-                {f"{prefix}elr_dr": float(np.mean(elrs)), f"{prefix}E_mpbpe_dr_mm": float(np.mean(errors))}
-            )
-        self.model.train()
-        return row
-
-    @contextlib.contextmanager
-    def _actor_weights(self, actor: torch.nn.Module):
-        """The model's actor temporarily carrying ``actor``'s weights (the EMA's evaluation and best.pt)."""
-        kept = copy.deepcopy(self.model.actor.state_dict())
-        self.model.actor.load_state_dict(actor.state_dict())
-        try:
-            yield
-        finally:
-            self.model.actor.load_state_dict(kept)
-
-    def _update_ema(self) -> None:
-        decay = self.config.actor_ema
-        if decay <= 0 or self.phase != "ppo":
-            return
-        if self.ema_actor is None:
-            self.ema_actor = copy.deepcopy(self.model.actor).requires_grad_(False)
-            return
-        with torch.no_grad():
-            for average, weight in zip(
-                self.ema_actor.parameters(), self.model.actor.parameters(), strict=True
-            ):
-                average.lerp_(weight, 1.0 - decay)
-
-    def _evaluate_and_select(self, row: dict) -> None:
-        """The periodic evaluation(s) into ``row``; best.pt replaced where one scores better."""
-        row.update(self.evaluate())
-        candidates = [("actor", checkpoint.evaluation_score(row, "eval/"), None)]
-        if self.ema_actor is not None:
-            with self._actor_weights(self.ema_actor):
-                row.update(self.evaluate("eval_ema/"))
-            candidates.append(("ema", checkpoint.evaluation_score(row, "eval_ema/"), self.ema_actor))
-        source, score, actor = max(candidates, key=lambda c: c[1])
-        if self.best is None or score > self.best:
-            self.best = score  # best.pt: the best evaluation so far (checkpoint selection)
-            row["best"] = source
-            if actor is None:
-                checkpoint.save(self, self.out / "best.pt")
-            else:
-                with self._actor_weights(actor):
-                    checkpoint.save(self, self.out / "best.pt")
-
     def _handover(self) -> None:
         """DAgger -> PPO: the exploration std set, the critic warmed up before the actor moves."""
         tc = self.config.teacher_config
@@ -363,12 +275,7 @@ class Runner:
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
         columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss"]
         columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
-        columns += ["eval/elr", "eval/E_mpbpe_mm", "eval/E_g_mpbpe_mm", "eval/elr_dr", "eval/E_mpbpe_dr_mm"]
-        if c.actor_ema > 0:
-            columns += [
-                f"eval_ema/{k}" for k in ("elr", "E_mpbpe_mm", "E_g_mpbpe_mm", "elr_dr", "E_mpbpe_dr_mm")
-            ]
-        columns += ["best"]
+        columns += self.evaluation.columns()
         if not new_log:  # a resumed run keeps the columns its log began with
             with log_path.open() as existing:
                 columns = next(csv.reader(existing))
@@ -406,7 +313,8 @@ class Runner:
                 stats = self.ppo.update(
                     batch, actor=self.phase == "ppo", bc_coef=tc.bc_coef if self.kickstarting else 0.0
                 )
-                self._update_ema()
+                if self.phase == "ppo":
+                    self.evaluation.update_average()
             self.timing["update"] = time.perf_counter() - t1
             steps = c.num_envs * c.steps_per_env
             self.iteration += 1
@@ -438,7 +346,7 @@ class Runner:
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
             if c.eval_every and self.iteration % c.eval_every == 0:
-                self._evaluate_and_select(row)
+                self.evaluation.evaluate_and_select(row)
             writer.writerow(row)
             log.flush()
             for key, value in row.items():

@@ -246,7 +246,7 @@ def test_a_resumed_training_keeps_its_best_evaluation():
     """Resuming reads the best evaluation back from ``progress.csv``: best.pt is replaced
     only by a better one (ELR first, then the lower E_mpbpe), not by the first after the
     resume."""
-    from rl.checkpoint import best_evaluation
+    from rl.evaluation import best_evaluation
 
     lines = [
         "iteration,phase,eval/elr,eval/E_mpbpe_mm\n",

@@ -381,14 +381,14 @@ def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path)
     with torch.no_grad():
         for p in runner.model.actor.parameters():
             p.add_(torch.randn_like(p))
-    runner._update_ema()
+    runner.evaluation.update_average()
     for average, begun, actor in zip(
         runner.ema_actor.parameters(), start, runner.model.actor.parameters(), strict=True
     ):
         torch.testing.assert_close(average, 0.75 * begun + 0.25 * actor)
     actor_before = copy_state(runner.model.actor)
     row: dict = {}
-    runner._evaluate_and_select(row)
+    runner.evaluation.evaluate_and_select(row)
     assert {"eval/elr", "eval/elr_dr", "eval/E_mpbpe_dr_mm", "eval_ema/elr", "eval_ema/elr_dr"} <= set(row)
     assert 0.0 < row["eval/elr_dr"] <= 1.0
     for key, value in copy_state(runner.model.actor).items():

@@ -1,0 +1,155 @@
+"""A training's periodic evaluation (``kungfubot train --eval-every N``) and its checkpoint
+selection (``best.pt``).
+
+Every N iterations the deterministic actor tracks the whole clip from its first frame in
+the nominal world (the bench's 0.02 rad joint noise, drawn by ``EVAL_SEED``, which no bench
+run uses) and, with ``eval_dr``, in ``EVAL_DR_WORLDS`` randomised worlds drawn as the
+bench draws a seed's world. With ``actor_ema`` an average of the actor's weights, moved
+after every PPO update, is evaluated beside it; best.pt takes whichever scores better
+(``evaluation_score``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+from dataclasses import asdict
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from rl import checkpoint
+
+if TYPE_CHECKING:
+    from rl.train import Runner
+
+EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's seeds 0..N-1
+EVAL_DR_WORLDS = 2  # randomised worlds per evaluation with eval_dr: the bench's draws for seeds EVAL_SEED + i
+METRICS = ("elr", "E_mpbpe_mm", "E_g_mpbpe_mm", "elr_dr", "E_mpbpe_dr_mm")  # per prefix, in progress.csv
+
+
+def evaluation_score(row: dict, prefix: str = "eval/") -> tuple[float, float, float]:
+    """How evaluations rank for best.pt: the lower of the nominal and the randomised worlds'
+    ELR (the nominal one where there was no randomised evaluation), then the nominal ELR,
+    then the lower nominal E_mpbpe."""
+    elr = float(row[f"{prefix}elr"])
+    elr_dr = row.get(f"{prefix}elr_dr")
+    robust = min(elr, float(elr_dr)) if elr_dr not in (None, "") else elr
+    return (robust, elr, -float(row[f"{prefix}E_mpbpe_mm"]))
+
+
+def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
+    """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
+    over the actor's and the weight average's (``eval_ema/``) evaluations."""
+    import csv
+
+    best = None
+    for row in csv.DictReader(lines):
+        for prefix in ("eval/", "eval_ema/"):
+            if row.get(f"{prefix}elr"):
+                score = evaluation_score(row, prefix)
+                best = score if best is None or score > best else best
+    return best
+
+
+class Evaluation:
+    """The runner's evaluations, its weight average and its best.pt."""
+
+    def __init__(self, runner: Runner):
+        self.runner = runner
+        self._nominal_world = None
+
+    @property
+    def randomised(self) -> bool:
+        config = self.runner.config
+        return config.dr if config.eval_dr is None else config.eval_dr
+
+    def columns(self) -> list[str]:
+        prefixes = ["eval/"] + (["eval_ema/"] if self.runner.config.actor_ema > 0 else [])
+        return [f"{prefix}{k}" for prefix in prefixes for k in METRICS] + ["best"]
+
+    def evaluate(self, prefix: str = "eval/") -> dict[str, float]:
+        """The model's deterministic actor on the clip: ELR and the bench's position errors in
+        the nominal world; with ``randomised`` the mean ELR and E_mpbpe over fresh randomised
+        worlds (fresh, so every evaluation meets the same torque noise)."""
+        from motion.metrics import tracking_metrics
+        from rl.policy import PolicyController
+        from sim.randomization import DomainRandomization
+        from sim.rollout import rollout
+        from sim.world import World
+
+        runner = self.runner
+        motion = runner.motion
+        if self._nominal_world is None:
+            self._nominal_world = World()
+        controller = PolicyController.from_model(
+            runner.model, asdict(runner.config), checkpoint.base_qp_record(runner)
+        )
+        traj = rollout(controller, motion, seed=EVAL_SEED, world=self._nominal_world, init_dof_noise=0.02)
+        metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()
+        row = {
+            f"{prefix}elr": traj.elr,
+            **{f"{prefix}{k}": metrics[k] for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")},
+        }
+        if self.randomised:
+            elrs, errors = [], []
+            for i in range(EVAL_DR_WORLDS):
+                rng = np.random.default_rng(
+                    10_000 + EVAL_SEED + i
+                )  # as benchmarks.bench draws a seed's world
+                world = World(world_config=DomainRandomization().sample(rng, motion.duration))
+                traj = rollout(controller, motion, seed=EVAL_SEED + i, world=world, init_dof_noise=0.02)
+                elrs.append(traj.elr)
+                errors.append(tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"])
+            row[f"{prefix}elr_dr"] = float(np.mean(elrs))
+            row[f"{prefix}E_mpbpe_dr_mm"] = float(np.mean(errors))
+        runner.model.train()
+        return row
+
+    @contextlib.contextmanager
+    def actor_weights(self, actor: torch.nn.Module):
+        """The model's actor temporarily carrying ``actor``'s weights."""
+        model = self.runner.model
+        kept = copy.deepcopy(model.actor.state_dict())
+        model.actor.load_state_dict(actor.state_dict())
+        try:
+            yield
+        finally:
+            model.actor.load_state_dict(kept)
+
+    def update_average(self) -> None:
+        """After a PPO update: the average moves by ``1 - actor_ema`` towards the actor
+        (it starts as the first PPO update's actor)."""
+        runner = self.runner
+        decay = runner.config.actor_ema
+        if decay <= 0:
+            return
+        if runner.ema_actor is None:
+            runner.ema_actor = copy.deepcopy(runner.model.actor).requires_grad_(False)
+            return
+        with torch.no_grad():
+            for average, weight in zip(
+                runner.ema_actor.parameters(), runner.model.actor.parameters(), strict=True
+            ):
+                average.lerp_(weight, 1.0 - decay)
+
+    def evaluate_and_select(self, row: dict) -> None:
+        """The periodic evaluation(s) into ``row``; best.pt replaced where one scores better
+        than every evaluation before it (``row["best"]`` says whose weights it took)."""
+        runner = self.runner
+        row.update(self.evaluate())
+        candidates = [("actor", evaluation_score(row, "eval/"), None)]
+        if runner.ema_actor is not None:
+            with self.actor_weights(runner.ema_actor):
+                row.update(self.evaluate("eval_ema/"))
+            candidates.append(("ema", evaluation_score(row, "eval_ema/"), runner.ema_actor))
+        source, score, actor = max(candidates, key=lambda c: c[1])
+        if runner.best is None or score > runner.best:
+            runner.best = score
+            row["best"] = source
+            if actor is None:
+                checkpoint.save(runner, runner.out / "best.pt")
+            else:
+                with self.actor_weights(actor):
+                    checkpoint.save(runner, runner.out / "best.pt")
