@@ -274,6 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
     flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
     flags.add("--threads", "threads", help="threads for the per-frame dynamics")
+    flags.add(
+        "--expand",
+        "expand",
+        help="build the NLP in casadi SX (scalar) form: slower setup, faster derivatives",
+    )
     p_opt.set_defaults(optimize_flags=flags)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)

@@ -60,6 +60,7 @@ class OptimizeConfig:
     max_iter: int = 500
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
+    expand: bool = True  # the whole NLP as casadi SX (scalar) expressions: slower setup, faster derivatives
     threads: int = field(
         default_factory=lambda: os.cpu_count() or 1
     )  # for the per-frame dynamics and derivatives
@@ -170,6 +171,7 @@ class _Problem:
         p = ca.vertcat(ca.vec(ref_bodies), ca.vec(ref_joints))
         options = {
             "print_time": False,
+            "expand": config.expand,
             "ipopt": {"max_iter": config.max_iter, "tol": config.tolerance, "print_level": 0, "sb": "yes",
                       "mu_strategy": "adaptive", "hessian_approximation": config.hessian},
         }  # fmt: skip

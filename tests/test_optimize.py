@@ -17,6 +17,9 @@ from robot.model import default_robot
 from sim.inverse import inverse_dynamics
 
 CONFIG = OptimizeConfig(window=0.4, overlap=0.1)
+# casadi's SX expansion (the default) pays ~15 s of setup per window length; on these 20-frame
+# windows that is more than it saves, so only the first test takes it
+UNEXPANDED = replace(CONFIG, expand=False)
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +69,7 @@ def test_a_floating_sliding_stance_comes_back_on_the_floor_and_still(squat, robo
     feet = robot.config.feet_bodies
     ref_pos = robot.body_positions(lifted.root_pos, lifted.root_quat, lifted.dof_pos, feet)
     assert np.ptp(ref_pos[:, 0, 0]) > 0.04  # the reference's standing foot slides
-    out, _, report = optimize(lifted, CONFIG)
+    out, _, report = optimize(lifted, UNEXPANDED)
     assert report.feasible
     pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, feet)
     for i, corners in enumerate(_soles(robot, CONFIG)):
@@ -85,7 +88,7 @@ def test_a_sway_whose_zmp_leaves_the_feet_comes_back_with_it_inside(squat, robot
     swaying = replace(squat, root_pos=squat.root_pos + np.stack([0 * t, sway, 0 * t], axis=1))
     before = check_feasibility(swaying, robot).zmp_outside_m
     assert np.nanmax(before[2:-2]) > 0.1
-    out, _, report = optimize(swaying, CONFIG)
+    out, _, report = optimize(swaying, UNEXPANDED)
     assert report.feasible
     after = check_feasibility(out, robot).zmp_outside_m
     assert np.nanmax(after[2:-2]) < 0.005
