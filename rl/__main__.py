@@ -89,6 +89,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "
         "to PPO's actor loss (kickstarting; 0: plain PPO)",
     )
+    flags.add(
+        "--anchor-coef",
+        "teacher_config.anchor_coef",
+        help="after DAgger, add this times the squared distance to the labels of DAgger's aggregate (as "
+        "DAgger left it; no new labels) to PPO's actor loss (0: plain PPO)",
+    )
     flags.add("--explore-std", "teacher_config.explore_std", help="noise on DAgger's executed actions (DART)")
     flags.add("--eval-every", "eval_every", help="iterations between evaluations (0: none)")
     parser.add_argument(

@@ -13,6 +13,7 @@ over one update; ``lr`` its value at the end).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,12 +139,19 @@ class PPO:
         self.lr = config.lr
 
     def update(
-        self, batch: dict[str, torch.Tensor], actor: bool = True, bc_coef: float = 0.0
+        self,
+        batch: dict[str, torch.Tensor],
+        actor: bool = True,
+        bc_coef: float = 0.0,
+        anchor: Callable[[int], tuple[torch.Tensor, torch.Tensor]] | None = None,
+        anchor_coef: float = 0.0,
     ) -> dict[str, float]:
         """One PPO update on a collected batch. ``actor=False`` moves only the critic (the
         value loss alone, the learning rate held): a warm-up for a policy that was cloned.
         ``bc_coef`` > 0 adds ``bc_coef * mean((mu - labels)^2)`` to the loss, with the
-        teacher's actions in ``batch["labels"]`` (kickstarting)."""
+        teacher's actions in ``batch["labels"]`` (kickstarting). ``anchor_coef`` > 0 adds
+        ``anchor_coef`` times the same squared distance on ``anchor(n)``'s (raw observations,
+        labels): samples of a fixed labelled set, such as DAgger's aggregate."""
         c, model = self.config, self.model
         n = batch["obs"].shape[0]
         adv = batch["advantages"].sum(dim=-1)
@@ -155,6 +163,7 @@ class PPO:
             "kl": 0.0,
             "lr_mean": 0.0,
             "bc_loss": 0.0,
+            "anchor_loss": 0.0,
         }
         updates = 0
         for _ in range(c.epochs):
@@ -176,6 +185,11 @@ class PPO:
                 if bc_coef > 0:
                     bc_loss = torch.mean((dist.mean - batch["labels"][idx]) ** 2)
                     loss = loss + bc_coef * bc_loss
+                anchor_loss = torch.zeros(())
+                if anchor is not None and anchor_coef > 0:
+                    anchor_obs, anchor_labels = anchor(len(idx))
+                    anchor_loss = torch.mean((model.act_deterministic(anchor_obs) - anchor_labels) ** 2)
+                    loss = loss + anchor_coef * anchor_loss
                 if not actor:
                     loss = c.value_coef * value_loss
                 with torch.no_grad():  # KL of the new Gaussian from the old one, per sample
@@ -206,6 +220,7 @@ class PPO:
                     ("kl", kl),
                     ("lr_mean", torch.tensor(self.lr)),
                     ("bc_loss", bc_loss),
+                    ("anchor_loss", anchor_loss),
                 ):
                     stats[key] += float(value.detach())
                 updates += 1

@@ -62,6 +62,8 @@ class TeacherConfig:
     explore_std: float = 0.0  # Gaussian noise on every executed action (DART), action units
     average: float = 0.995  # Polyak average of the actor over regression steps: rolled out, handed over
     bc_coef: float = 0.0  # >0: PPO keeps the teacher's labels and adds bc_coef * MSE (kickstarting)
+    # >0: PPO's actor loss adds anchor_coef * MSE to DAgger's aggregate as DAgger left it (no new labels)
+    anchor_coef: float = 0.0
     ppo_std: float = 0.3  # the Gaussian's std (action units) when PPO takes over
     # PPO's first learning rate after the hand-over, and the floor of its KL-adaptive rate.
     # Adam's first steps move every weight by about the rate: at 1e-4 one step moved the

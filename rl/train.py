@@ -126,6 +126,13 @@ class Runner:
         ten critic-only iterations on Horse-stance_pose, docs/teacher.md)."""
         return bool(self.config.teacher) and self.phase != "dagger"
 
+    def _anchor_sampler(self):
+        """PPO's anchor to DAgger's aggregate (``TeacherConfig.anchor_coef``); None without
+        one (no teacher, or a resumed run, whose aggregate was not saved)."""
+        if self.dagger is None or self.dagger.size == 0 or self.config.teacher_config.anchor_coef <= 0:
+            return None
+        return lambda n: self.dagger.sample(self.rng, n)
+
     # ------------------------------------------------------------------ checkpoints
     def save(self) -> Path:
         """``model.pt`` in the run folder (``rl.checkpoint``)."""
@@ -273,7 +280,7 @@ class Runner:
             "theta",
         ]
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
-        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss"]
+        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss", "anchor_loss"]
         columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
         columns += self.evaluation.columns()
         if not new_log:  # a resumed run keeps the columns its log began with
@@ -311,7 +318,11 @@ class Runner:
                 obs, critic, batch, lengths, errors = self.collect(obs, critic)
                 t1 = time.perf_counter()
                 stats = self.ppo.update(
-                    batch, actor=self.phase == "ppo", bc_coef=tc.bc_coef if self.kickstarting else 0.0
+                    batch,
+                    actor=self.phase == "ppo",
+                    bc_coef=tc.bc_coef if self.kickstarting else 0.0,
+                    anchor=self._anchor_sampler(),
+                    anchor_coef=tc.anchor_coef,
                 )
                 if self.phase == "ppo":
                     self.evaluation.update_average()
@@ -339,7 +350,15 @@ class Runner:
                 row.update(
                     {
                         k: stats[k]
-                        for k in ("policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss")
+                        for k in (
+                            "policy_loss",
+                            "value_loss",
+                            "entropy",
+                            "kl",
+                            "lr_mean",
+                            "bc_loss",
+                            "anchor_loss",
+                        )
                     }
                 )
                 mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt

@@ -409,3 +409,40 @@ def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path)
 
 def copy_state(module: torch.nn.Module) -> dict:
     return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def test_anchor_pulls_the_actor_to_a_fixed_labelled_set_only_when_asked():
+    """``anchor_coef``: PPO's actor loss gains the squared distance to a fixed labelled set
+    (DAgger's aggregate). From the same start and the same batch, the update with the anchor
+    ends nearer those labels than the plain one, and the plain one is not pulled at all
+    (its distance matches an update that never saw the set)."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    def one_update(anchor_coef: float, with_anchor: bool) -> float:
+        torch.manual_seed(0)
+        config = PPOConfig(lr=1e-3, min_lr=1e-3, max_lr=1e-3, init_std=0.3)
+        model = ActorCritic(4, 5, 2, 1, config)
+        ppo = PPO(model, config)
+        obs, critic = torch.randn(256, 4), torch.randn(256, 5)
+        with torch.no_grad():
+            dist = model.distribution_normalized(obs)
+            actions = dist.sample()
+        batch = dict(
+            obs=obs, critic_obs=critic, actions=actions, logp=dist.log_prob(actions).sum(-1),
+            mu=dist.mean, sigma=dist.stddev, advantages=torch.randn(256, 1),
+            values=torch.zeros(256, 1), returns=torch.zeros(256, 1),
+        )  # fmt: skip
+        generator = torch.Generator().manual_seed(1)
+        anchor_obs, anchor_labels = torch.randn(512, 4, generator=generator), torch.ones(512, 2)
+
+        def anchor(n):
+            return anchor_obs[:n], anchor_labels[:n]
+
+        stats = ppo.update(batch, anchor=anchor if with_anchor else None, anchor_coef=anchor_coef)
+        assert (stats["anchor_loss"] > 0) == (with_anchor and anchor_coef > 0)
+        with torch.no_grad():
+            return float(torch.mean((model.act_deterministic(anchor_obs) - anchor_labels) ** 2))
+
+    plain, anchored = one_update(0.0, True), one_update(10.0, True)
+    assert anchored < 0.5 * plain
+    assert plain == pytest.approx(one_update(10.0, False), rel=1e-6)
