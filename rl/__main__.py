@@ -97,10 +97,14 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     )
     flags.add("--explore-std", "teacher_config.explore_std", help="noise on DAgger's executed actions (DART)")
     flags.add("--eval-every", "eval_every", help="iterations between evaluations (0: none)")
+    flags.add(
+        "--eval-seeds", "eval_seeds", help="rollouts per evaluation (noise seeds), nominal and randomised"
+    )
     parser.add_argument(
         "--eval-dr",
         action=argparse.BooleanOptionalAction,
-        help="evaluations also in two randomised worlds; best.pt must hold there too (default: as --dr)",
+        help="evaluations that finish every nominal rollout also run in randomised worlds; best.pt must "
+        "hold there too (default: as --dr)",
     )
     flags.add(
         "--actor-ema",

@@ -2,9 +2,12 @@
 selection (``best.pt``).
 
 Every N iterations the deterministic actor tracks the whole clip from its first frame in
-the nominal world (the bench's 0.02 rad joint noise, drawn by ``EVAL_SEED``, which no bench
-run uses) and, with ``eval_dr``, in ``EVAL_DR_WORLDS`` randomised worlds drawn as the
-bench draws a seed's world. With ``actor_ema`` an average of the actor's weights, moved
+the nominal world, once per seed ``EVAL_SEED + i`` (``eval_seeds`` of them; the bench's
+0.02 rad joint noise, seeds no bench run uses) and, with ``eval_dr`` and where all of
+those finished, in the randomised worlds the bench draws for the same seeds. One rollout
+picked the luckiest of ~150 evaluations: a best.pt that finished its evaluation in the
+nominal and two randomised worlds finished 0.79 and 0.59 of Horse-stance_pose on the
+bench's three seeds (docs/teacher.md). With ``actor_ema`` an average of the actor's weights, moved
 after every PPO update, is evaluated beside it; best.pt takes whichever scores better
 (``evaluation_score``).
 """
@@ -25,7 +28,6 @@ if TYPE_CHECKING:
     from rl.train import Runner
 
 EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's seeds 0..N-1
-EVAL_DR_WORLDS = 2  # randomised worlds per evaluation with eval_dr: the bench's draws for seeds EVAL_SEED + i
 METRICS = ("elr", "E_mpbpe_mm", "E_g_mpbpe_mm", "elr_dr", "E_mpbpe_dr_mm")  # per prefix, in progress.csv
 
 
@@ -70,9 +72,10 @@ class Evaluation:
         return [f"{prefix}{k}" for prefix in prefixes for k in METRICS] + ["best"]
 
     def evaluate(self, prefix: str = "eval/") -> dict[str, float]:
-        """The model's deterministic actor on the clip: ELR and the bench's position errors in
-        the nominal world; with ``randomised`` the mean ELR and E_mpbpe over fresh randomised
-        worlds (fresh, so every evaluation meets the same torque noise)."""
+        """The model's deterministic actor on the clip from ``eval_seeds`` noise seeds in the
+        nominal world: mean ELR and the bench's position errors; with ``randomised``, and
+        only where every nominal rollout finished the clip, the mean ELR and E_mpbpe in as
+        many randomised worlds (fresh ones, so every evaluation meets the same torque noise)."""
         from motion.metrics import tracking_metrics
         from rl.policy import PolicyController
         from sim.randomization import DomainRandomization
@@ -81,29 +84,33 @@ class Evaluation:
 
         runner = self.runner
         motion = runner.motion
+        seeds = range(EVAL_SEED, EVAL_SEED + max(runner.config.eval_seeds, 1))
         if self._nominal_world is None:
             self._nominal_world = World()
         controller = PolicyController.from_model(
             runner.model, asdict(runner.config), checkpoint.base_qp_record(runner)
         )
-        traj = rollout(controller, motion, seed=EVAL_SEED, world=self._nominal_world, init_dof_noise=0.02)
-        metrics = tracking_metrics(traj.achieved, traj.reference).as_dict()
+
+        def track(seed: int, world: World) -> tuple[float, dict]:
+            traj = rollout(controller, motion, seed=seed, world=world, init_dof_noise=0.02)
+            return traj.elr, tracking_metrics(traj.achieved, traj.reference).as_dict()
+
+        nominal = [track(seed, self._nominal_world) for seed in seeds]
         row = {
-            f"{prefix}elr": traj.elr,
-            **{f"{prefix}{k}": metrics[k] for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")},
+            f"{prefix}elr": float(np.mean([elr for elr, _ in nominal])),
+            **{
+                f"{prefix}{k}": float(np.mean([m[k] for _, m in nominal]))
+                for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")
+            },
         }
-        if self.randomised:
-            elrs, errors = [], []
-            for i in range(EVAL_DR_WORLDS):
-                rng = np.random.default_rng(
-                    10_000 + EVAL_SEED + i
-                )  # as benchmarks.bench draws a seed's world
+        if self.randomised and row[f"{prefix}elr"] == 1.0:
+            randomised = []
+            for seed in seeds:
+                rng = np.random.default_rng(10_000 + seed)  # as benchmarks.bench draws a seed's world
                 world = World(world_config=DomainRandomization().sample(rng, motion.duration))
-                traj = rollout(controller, motion, seed=EVAL_SEED + i, world=world, init_dof_noise=0.02)
-                elrs.append(traj.elr)
-                errors.append(tracking_metrics(traj.achieved, traj.reference).as_dict()["E_mpbpe_mm"])
-            row[f"{prefix}elr_dr"] = float(np.mean(elrs))
-            row[f"{prefix}E_mpbpe_dr_mm"] = float(np.mean(errors))
+                randomised.append(track(seed, world))
+            row[f"{prefix}elr_dr"] = float(np.mean([elr for elr, _ in randomised]))
+            row[f"{prefix}E_mpbpe_dr_mm"] = float(np.mean([m["E_mpbpe_mm"] for _, m in randomised]))
         runner.model.train()
         return row
 

@@ -48,7 +48,8 @@ class TrainConfig:
     teacher: str = ""  # "qp": DAgger from the QP, then PPO (rl.teacher)
     teacher_motion: str = ""  # the motion the teacher's QP tracks ("": MOTION itself; rl.env.EnvConfig)
     eval_every: int = 0  # iterations between evaluations (0: none); eval/* columns of progress.csv
-    # evaluations also in EVAL_DR_WORLDS randomised worlds (eval/elr_dr); None: when training with dr
+    eval_seeds: int = 3  # rollouts per evaluation (noise seeds; as many randomised worlds with eval_dr)
+    # evaluations also in randomised worlds (eval/elr_dr); None: when training with dr
     eval_dr: bool | None = None
     # per-PPO-iteration decay of an average of the actor's weights, evaluated beside the actor
     # (eval_ema/* columns; best.pt takes whichever scores better); 0: off

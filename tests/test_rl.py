@@ -366,7 +366,7 @@ def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
 def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path):
     """``actor_ema``: after each PPO update the average moves by (1 - decay) towards the
     actor; an evaluation rates the average beside the actor (and, with ``eval_dr``, both
-    in randomised worlds too), and best.pt holds the weights of whichever scored better
+    in randomised worlds too, see the next test), and best.pt holds the weights of whichever scored better
     while the run's own actor is left as the optimiser moved it."""
     from rl.train import Runner, TrainConfig
 
@@ -389,8 +389,7 @@ def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path)
     actor_before = copy_state(runner.model.actor)
     row: dict = {}
     runner.evaluation.evaluate_and_select(row)
-    assert {"eval/elr", "eval/elr_dr", "eval/E_mpbpe_dr_mm", "eval_ema/elr", "eval_ema/elr_dr"} <= set(row)
-    assert 0.0 < row["eval/elr_dr"] <= 1.0
+    assert {"eval/elr", "eval/E_mpbpe_mm", "eval_ema/elr", "eval_ema/E_mpbpe_mm"} <= set(row)
     for key, value in copy_state(runner.model.actor).items():
         torch.testing.assert_close(value, actor_before[key])  # evaluation swaps weights back
     saved = torch.load(out / "best.pt", weights_only=True)["model"]
@@ -405,6 +404,31 @@ def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path)
     again.load(out / "model.pt")
     for a, b in zip(again.ema_actor.parameters(), runner.ema_actor.parameters(), strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_an_evaluation_goes_to_randomised_worlds_only_when_every_nominal_rollout_finished(tmp_path):
+    """A residual that starts as the QP finishes slow_squat on every nominal seed and is then
+    also tracked in the bench's randomised worlds for those seeds; the same run with a
+    broken actor falls in the nominal world and spends no rollouts on randomised ones."""
+    from dataclasses import replace
+
+    from rl.ppo import PPOConfig
+    from rl.train import Runner, TrainConfig
+
+    config = TrainConfig(
+        motion="slow_squat", num_envs=2, residual=True, eval_seeds=2, eval_dr=True,
+        ppo=PPOConfig(zero_action_init=True),
+    )  # fmt: skip
+    runner = Runner(config, tmp_path / "run")
+    row = runner.evaluation.evaluate()
+    assert row["eval/elr"] == 1.0
+    assert 0.5 < row["eval/elr_dr"] <= 1.0 and row["eval/E_mpbpe_dr_mm"] > 0
+    with torch.no_grad():
+        runner.model.actor[-1].bias.fill_(3.0)  # 0.75 rad off every joint's target
+    row = runner.evaluation.evaluate()
+    assert row["eval/elr"] < 1.0 and "eval/elr_dr" not in row
+    assert replace(config, eval_dr=None).dr is False  # eval_dr follows dr by default
+    assert Runner(replace(config, eval_dr=None), tmp_path / "b").evaluation.randomised is False
 
 
 def copy_state(module: torch.nn.Module) -> dict:
