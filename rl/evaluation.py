@@ -31,26 +31,36 @@ EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's se
 METRICS = ("elr", "E_mpbpe_mm", "E_g_mpbpe_mm", "elr_dr", "E_mpbpe_dr_mm")  # per prefix, in progress.csv
 
 
-def evaluation_score(row: dict, prefix: str = "eval/") -> tuple[float, float, float]:
+def evaluation_score(
+    row: dict, prefix: str = "eval/", randomised: bool = False
+) -> tuple[float, float, float]:
     """How evaluations rank for best.pt: the lower of the nominal and the randomised worlds'
-    ELR (the nominal one where there was no randomised evaluation), then the nominal ELR,
-    then the lower nominal E_mpbpe."""
+    mean ELR, then the nominal ELR, then the lower nominal E_mpbpe. In a run that evaluates
+    in randomised worlds, an evaluation that did not get there (a nominal rollout fell)
+    counts as holding nothing there: it never outranks one that finished every nominal
+    rollout and was then measured. Without randomised evaluations the nominal ELR leads."""
     elr = float(row[f"{prefix}elr"])
     elr_dr = row.get(f"{prefix}elr_dr")
-    robust = min(elr, float(elr_dr)) if elr_dr not in (None, "") else elr
+    if elr_dr not in (None, ""):
+        robust = min(elr, float(elr_dr))
+    else:
+        robust = 0.0 if randomised else elr
     return (robust, elr, -float(row[f"{prefix}E_mpbpe_mm"]))
 
 
 def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
     """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
-    over the actor's and the weight average's (``eval_ema/``) evaluations."""
+    over the actor's and the weight average's (``eval_ema/``) evaluations; the run counts
+    as evaluating in randomised worlds where any row has a randomised ELR."""
     import csv
 
+    rows = list(csv.DictReader(lines))
+    randomised = any(row.get(f"{p}elr_dr") for row in rows for p in ("eval/", "eval_ema/"))
     best = None
-    for row in csv.DictReader(lines):
+    for row in rows:
         for prefix in ("eval/", "eval_ema/"):
             if row.get(f"{prefix}elr"):
-                score = evaluation_score(row, prefix)
+                score = evaluation_score(row, prefix, randomised)
                 best = score if best is None or score > best else best
     return best
 
@@ -146,11 +156,11 @@ class Evaluation:
         than every evaluation before it (``row["best"]`` says whose weights it took)."""
         runner = self.runner
         row.update(self.evaluate())
-        candidates = [("actor", evaluation_score(row, "eval/"), None)]
+        candidates = [("actor", evaluation_score(row, "eval/", self.randomised), None)]
         if runner.ema_actor is not None:
             with self.actor_weights(runner.ema_actor):
                 row.update(self.evaluate("eval_ema/"))
-            candidates.append(("ema", evaluation_score(row, "eval_ema/"), runner.ema_actor))
+            candidates.append(("ema", evaluation_score(row, "eval_ema/", self.randomised), runner.ema_actor))
         source, score, actor = max(candidates, key=lambda c: c[1])
         if runner.best is None or score > runner.best:
             runner.best = score

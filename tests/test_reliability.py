@@ -269,3 +269,11 @@ def test_a_resumed_training_keeps_its_best_evaluation():
     ]
     assert best_evaluation(lines) == (1.0, 1.0, -25.0)
     assert best_evaluation(lines[:3]) == (1.0, 1.0, -30.0)
+    # a nominal evaluation that fell never went to the randomised worlds: it counts as
+    # holding nothing there, below one that was measured there at 0.4
+    lines = [
+        "iteration,phase,eval/elr,eval/E_mpbpe_mm,eval/elr_dr\n",
+        "10,ppo,0.9,20.0,\n",
+        "20,ppo,1.0,30.0,0.4\n",
+    ]
+    assert best_evaluation(lines) == (0.4, 1.0, -30.0)
