@@ -45,6 +45,11 @@ ROWS = [
         "**taught by the QP, mixed-frame rewards**",
         "rl:{results}/teacher_hooks_mixed40/best.pt",
     ),
+    (
+        "Hooks_punch",
+        "**taught by the QP, mixed-frame rewards, 60 min**",
+        "rl:{results}/teacher_hooks_mixed60/best.pt",
+    ),
     ("human_squat", "`qp`", "qp"),
     ("Charleston_dance", "`qp`", "qp"),
     (
