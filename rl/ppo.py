@@ -186,7 +186,7 @@ class PPO:
                     bc_loss = torch.mean((dist.mean - batch["labels"][idx]) ** 2)
                     loss = loss + bc_coef * bc_loss
                 anchor_loss = torch.zeros(())
-                if anchor is not None and anchor_coef > 0:
+                if actor and anchor is not None and anchor_coef > 0:
                     anchor_obs, anchor_labels = anchor(len(idx))
                     anchor_loss = torch.mean((model.act_deterministic(anchor_obs) - anchor_labels) ** 2)
                     loss = loss + anchor_coef * anchor_loss

@@ -61,6 +61,15 @@ class TrainConfig:
 
 
 TIMING_PARTS = ("physics", "env", "inference", "teacher", "update")
+PPO_STATS = (
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "kl",
+    "lr_mean",
+    "bc_loss",
+    "anchor_loss",
+)  # progress.csv
 
 
 class Runner:
@@ -281,7 +290,7 @@ class Runner:
             "theta",
         ]
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
-        columns += ["policy_loss", "value_loss", "entropy", "kl", "lr_mean", "bc_loss", "anchor_loss"]
+        columns += list(PPO_STATS)
         columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
         columns += self.evaluation.columns()
         if not new_log:  # a resumed run keeps the columns its log began with
@@ -348,20 +357,7 @@ class Runner:
             )
             if stats is not None:
                 row["lr"] = stats["lr"]
-                row.update(
-                    {
-                        k: stats[k]
-                        for k in (
-                            "policy_loss",
-                            "value_loss",
-                            "entropy",
-                            "kl",
-                            "lr_mean",
-                            "bc_loss",
-                            "anchor_loss",
-                        )
-                    }
-                )
+                row.update({k: stats[k] for k in PPO_STATS})
                 mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})

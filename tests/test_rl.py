@@ -332,6 +332,20 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
         qp_config_from_json(json.dumps(flat))
 
 
+def sampled_batch(model, n: int = 256) -> dict[str, torch.Tensor]:
+    """A PPO batch of ``n`` random (normalised) observations and actions drawn from ``model``'s
+    Gaussian, zero values and returns; the caller sets ``advantages``."""
+    obs = torch.randn(n, model.obs_norm.mean.shape[0])
+    critic = torch.randn(n, model.critic_norm.mean.shape[0])
+    with torch.no_grad():
+        dist = model.distribution_normalized(obs)
+        actions = dist.sample()
+    return dict(
+        obs=obs, critic_obs=critic, actions=actions, logp=dist.log_prob(actions).sum(-1),
+        mu=dist.mean, sigma=dist.stddev, values=torch.zeros(n, 1), returns=torch.zeros(n, 1),
+    )  # fmt: skip
+
+
 def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
     """After a hand-over the KL-adaptive rate is ~1e-6; ``std_lr`` lets the action std move
     anyway. Advantages that reward actions near the mean must shrink the std, and only it."""
@@ -341,17 +355,9 @@ def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
     config = PPOConfig(lr=1e-8, min_lr=1e-8, max_lr=1e-8, std_lr=1e-2, init_std=0.3, entropy_coef=0.0)
     model = ActorCritic(4, 5, 2, 1, config)
     ppo = PPO(model, config)
-    obs, critic = torch.randn(256, 4), torch.randn(256, 5)
-    with torch.no_grad():
-        dist = model.distribution_normalized(obs)
-        actions = dist.sample()
-        logp = dist.log_prob(actions).sum(-1)
-        mu, sigma = dist.mean, dist.stddev
-    closeness = -((actions - mu) / sigma).pow(2).sum(-1, keepdim=True)  # near the mean: better
-    batch = dict(
-        obs=obs, critic_obs=critic, actions=actions, logp=logp, mu=mu, sigma=sigma,
-        advantages=closeness, values=torch.zeros(256, 1), returns=torch.zeros(256, 1),
-    )  # fmt: skip
+    batch = sampled_batch(model)
+    actions, mu, sigma = batch["actions"], batch["mu"], batch["sigma"]
+    batch["advantages"] = -((actions - mu) / sigma).pow(2).sum(-1, keepdim=True)  # near the mean: better
     weights = [p.detach().clone() for p in model.actor.parameters()]
     std_before = model.log_std.detach().exp().clone()
     ppo.update(batch)
@@ -447,15 +453,8 @@ def test_anchor_pulls_the_actor_to_a_fixed_labelled_set_only_when_asked():
         config = PPOConfig(lr=1e-3, min_lr=1e-3, max_lr=1e-3, init_std=0.3)
         model = ActorCritic(4, 5, 2, 1, config)
         ppo = PPO(model, config)
-        obs, critic = torch.randn(256, 4), torch.randn(256, 5)
-        with torch.no_grad():
-            dist = model.distribution_normalized(obs)
-            actions = dist.sample()
-        batch = dict(
-            obs=obs, critic_obs=critic, actions=actions, logp=dist.log_prob(actions).sum(-1),
-            mu=dist.mean, sigma=dist.stddev, advantages=torch.randn(256, 1),
-            values=torch.zeros(256, 1), returns=torch.zeros(256, 1),
-        )  # fmt: skip
+        batch = sampled_batch(model)
+        batch["advantages"] = torch.randn(256, 1)
         generator = torch.Generator().manual_seed(1)
         anchor_obs, anchor_labels = torch.randn(512, 4, generator=generator), torch.ones(512, 2)
 
