@@ -126,6 +126,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"E_mpbpe {points['E_mpbpe_mm'][-1]:.1f} mm; best ELR {points['elr'][best]:.3f} "
                 f"E_mpbpe {points['E_mpbpe_mm'][best]:.1f} mm at {points['samples'][best]:.0f} steps"
             )
+            ppo = points["phase"] == "ppo"
+            finished = ppo & (points["elr"] == 1.0)
+            if ppo.any():
+                line = f"  PPO stage: {int(finished.sum())} of {int(ppo.sum())} evaluations finished the clip"
+                if finished.any():
+                    line += f", the best at {points['E_mpbpe_mm'][finished].min():.1f} mm"
+                print(line)
         else:
             print(f"{label}: no evaluations (trained without --eval-every)")
     print(f"wrote {out}")

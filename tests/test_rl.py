@@ -469,3 +469,20 @@ def test_anchor_pulls_the_actor_to_a_fixed_labelled_set_only_when_asked():
     plain, anchored = one_update(0.0, True), one_update(10.0, True)
     assert anchored < 0.5 * plain
     assert plain == pytest.approx(one_update(10.0, False), rel=1e-6)
+
+
+def test_curves_count_the_ppo_stage_evaluations_that_finished(tmp_path, capsys):
+    """``kungfubot curves`` prints, per run, how many PPO-stage evaluations finished the clip
+    and the best error among those (DAgger's evaluations are not counted)."""
+    from rl.curves import main
+
+    log = tmp_path / "progress.csv"
+    log.write_text(
+        "iteration,total_steps,phase,eval/elr,eval/E_mpbpe_mm,eval/E_g_mpbpe_mm\n"
+        "10,100,dagger,1.0,20.0,50.0\n"
+        "20,200,ppo,1.0,31.0,60.0\n"
+        "30,300,ppo,0.5,25.0,70.0\n"
+        "40,400,ppo,1.0,29.5,65.0\n"
+    )
+    main([str(log), "--out", str(tmp_path / "c.png")])
+    assert "PPO stage: 2 of 3 evaluations finished the clip, the best at 29.5 mm" in capsys.readouterr().out
