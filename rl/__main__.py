@@ -112,6 +112,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="decay per PPO iteration of an average of the actor's weights, evaluated beside the actor; "
         "best.pt takes whichever scores better (0: off)",
     )
+    flags.add(
+        "--adaptive-sampling",
+        "adaptive_sampling",
+        help="BeyondMimic's adaptive sampling: episodes start more often in the seconds of the clip where "
+        "they fail (off: PBHC's uniform reference state initialisation)",
+    )
     flags.add("--workers", "workers", help="env worker processes (the QP labels run in them too)")
     flags.add("--seed", "seed")
     parser.add_argument(

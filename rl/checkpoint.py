@@ -45,6 +45,7 @@ def save(runner: Runner, path: Path | None = None) -> Path:
             "config": json.dumps(asdict(runner.config), default=str),
             "base_qp": base_qp_record(runner),
             "rng": rng_states(runner),
+            **start_sampler_record(runner),
             **({"actor_ema": runner.ema_actor.state_dict()} if runner.ema_actor is not None else {}),
         },
         partial,
@@ -60,6 +61,12 @@ def rng_states(runner: Runner) -> dict:
     if env_rng is not None:
         states["env"] = env_rng.bit_generator.state
     return states
+
+
+def start_sampler_record(runner: Runner) -> dict:
+    """The failure profile of adaptive sampling (in-process env only: workers keep their own)."""
+    sampler = getattr(runner.env, "start_sampler", None)
+    return {"start_sampler": sampler.state_dict()} if sampler is not None and sampler.adaptive else {}
 
 
 def set_rng_states(runner: Runner, states: dict) -> None:
@@ -91,6 +98,9 @@ def load(runner: Runner, path: Path) -> None:
     runner.env.curricula.load_state_dict(ckpt["curricula"])
     if "rng" in ckpt:
         set_rng_states(runner, ckpt["rng"])
+    sampler = getattr(runner.env, "start_sampler", None)
+    if "start_sampler" in ckpt and sampler is not None and sampler.adaptive:
+        sampler.load_state_dict(ckpt["start_sampler"])
     runner.phase = str(ckpt.get("phase", "ppo"))
     if "actor_ema" in ckpt:
         runner.ema_actor = copy.deepcopy(runner.model.actor).requires_grad_(False)

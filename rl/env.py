@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from motion.format import RobotMotion
 from rl import rewards as R
+from rl.sampling import AdaptiveSamplingConfig, StartSampler
 from rl.spaces import (
     ACTION_CLIP,
     ACTION_SCALE,
@@ -49,6 +50,8 @@ class EnvConfig:
     residual: bool = False
     residual_scale: float = RESIDUAL_SCALE
     rsi: bool = True
+    # where RSI starts episodes: None, uniformly (PBHC); else BeyondMimic's adaptive sampling
+    adaptive_sampling: AdaptiveSamplingConfig | None = None
     domain_randomization: DomainRandomization | None = None
     resample_dr: bool = True  # draw new physical parameters at every episode start
     sigma_fixed: bool = False
@@ -100,6 +103,9 @@ class TrackingEnv:
                     f"the tracked motion {motion.name} has {self.T} (they must last as long)"
                 )
         self._precompute_reference()
+        self.start_sampler = StartSampler(
+            max(self.T - 2, 1) - 1, self.worlds[0].control_hz, c.adaptive_sampling, self.rng
+        )
         self.num_terms = len(R.TERM_NAMES)
         self.obs_dim = sum(size for _, size in actor_obs_layout(c.history, c.actor_obs))
         self.critic_dim = self.obs_dim + critic_extra_size()
@@ -166,7 +172,7 @@ class TrackingEnv:
 
     def _reset_world(self, i: int) -> None:
         ref = self.ref
-        k = int(self.rng.integers(0, max(self.T - 2, 1))) if self.config.rsi else 0
+        k = self.start_sampler.sample() if self.config.rsi else 0
         world = self.worlds[i]
         dr = self.config.domain_randomization
         if dr is not None and self.config.resample_dr:
@@ -185,6 +191,11 @@ class TrackingEnv:
         self.last_action[i] = 0.0
         self.air_time[i], self.last_contact[i] = 0.0, True
         self.batch.read(i)
+
+    @property
+    def start_probabilities(self) -> np.ndarray:
+        """(bins,): how episode starts are drawn now (``rl.sampling.StartSampler``)."""
+        return self.start_sampler.probabilities()
 
     def reset(self) -> tuple[np.ndarray, np.ndarray]:
         self._reset_envs(np.arange(self.config.num_envs))
@@ -310,6 +321,7 @@ class TrackingEnv:
         time_out = self.frame >= self.T - 1
         terminated = (s["fell"] | far) & ~time_out
         s["terminated"] = terminated
+        self.start_sampler.record(self.frame[terminated])
         errors = R.tracking_errors(s, self.upper, self.lower, self.feet, self.config.body_pos_frame)
         raw_penalties = R.penalties(s, self.limits)
         rewards = R.reward_vector(errors, raw_penalties, self.sigma, self.curricula.alpha, self.dt)

@@ -28,6 +28,7 @@ from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
 from rl.evaluation import Evaluation
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
+from rl.sampling import AdaptiveSamplingConfig
 from rl.spaces import num_actions
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
@@ -54,6 +55,8 @@ class TrainConfig:
     # per-PPO-iteration decay of an average of the actor's weights, evaluated beside the actor
     # (eval_ema/* columns; best.pt takes whichever scores better); 0: off
     actor_ema: float = 0.0
+    # BeyondMimic's adaptive sampling of episode starts (rl.sampling); off: PBHC's uniform RSI
+    adaptive_sampling: bool = False
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -70,6 +73,21 @@ PPO_STATS = (
     "bc_loss",
     "anchor_loss",
 )  # progress.csv
+
+# progress.csv: where episode starts are drawn from (rl.sampling): the phase of the middle of
+# the most likely start bin, that bin's probability, and the distribution's entropy relative
+# to uniform over the bins (1: uniform)
+START_COLUMNS = ("start/top_phase", "start/top_share", "start/entropy")
+
+
+def start_distribution_row(p: np.ndarray) -> dict[str, float]:
+    top = int(np.argmax(p))
+    entropy = -float(np.sum(p[p > 0] * np.log(p[p > 0]))) / np.log(len(p)) if len(p) > 1 else 1.0
+    return {
+        "start/top_phase": round((top + 0.5) / len(p), 3),
+        "start/top_share": round(float(p[top]), 4),
+        "start/entropy": round(entropy, 4),
+    }
 
 
 class Runner:
@@ -90,6 +108,7 @@ class Runner:
             actor_obs=config.actor_obs,
             teacher=config.teacher == "qp",
             teacher_motion=config.teacher_motion,
+            adaptive_sampling=AdaptiveSamplingConfig() if config.adaptive_sampling else None,
             seed=config.seed,
         )
         if config.workers > 1:
@@ -292,6 +311,7 @@ class Runner:
         columns += [f"reward/{k}" for k in R.TERM_NAMES] + [f"sigma/{k}" for k in R.TRACKING_TERMS]
         columns += list(PPO_STATS)
         columns += ["phase", "labels", "teacher_share", "clone_loss", "average_episode_length"]
+        columns += list(START_COLUMNS)
         columns += self.evaluation.columns()
         if not new_log:  # a resumed run keeps the columns its log began with
             with log_path.open() as existing:
@@ -353,6 +373,7 @@ class Runner:
                     "alpha": self.env.curricula.alpha,
                     "theta": self.env.curricula.theta,
                     "average_episode_length": round(self.env.curricula.average_length, 2),
+                    **start_distribution_row(self.env.start_probabilities),
                 }
             )
             if stats is not None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
+from rl.sampling import StartSampler
 
 
 def _worker(conn, motion_name: str, config: EnvConfig) -> None:
@@ -41,6 +42,7 @@ def _worker(conn, motion_name: str, config: EnvConfig) -> None:
                 env.curricula.load_state_dict(curricula)
                 obs, critic, rewards, dones, info = env.step(actions)
                 info["ended_lengths"] = info["episode_steps"][dones]
+                info["start_probabilities"] = env.start_probabilities
                 labels = env.teacher_actions() if labelling else None
                 conn.send(("ok", (obs, critic, rewards, dones, info, labels, env.batch.physics_seconds)))
             elif command == "labelling":
@@ -93,6 +95,8 @@ class ParallelTrackingEnv:
             self.processes.append(process)
         infos = [self._receive(i) for i in range(workers)]
         self.obs_dim, self.critic_dim, self.num_terms, self.dt, self.T = infos[0]
+        starts = StartSampler(max(self.T - 2, 1) - 1, 1.0 / self.dt, config.adaptive_sampling)
+        self.start_probabilities = starts.probabilities()  # until the workers report theirs
         self.sigma = R.AdaptiveSigma(fixed=config.sigma_fixed)
         self.curricula = R.Curricula.for_envs(config.num_envs)
         self.batch = _PhysicsClock(workers)
@@ -156,6 +160,10 @@ class ParallelTrackingEnv:
             }
 
         errors = batch_mean("errors")
+        # each worker draws its own starts from its own failures: their mixture, by worlds
+        self.start_probabilities = sum(
+            w * i["start_probabilities"] for w, i in zip(weights, infos, strict=True)
+        )
         self.sigma.update(errors)
         self.curricula.episodes_ended(np.concatenate([info["ended_lengths"] for info in infos]))
         self.curricula.step()
