@@ -87,6 +87,7 @@ def test_train_resume_and_track(tmp_path):
     assert runner.total_steps == 32 and runner.iteration == 2
     rows = list(csv.DictReader((out / "progress.csv").open()))
     assert len(rows) == 2 and "sigma/body_pos_upper" in rows[0]
+    assert float(rows[0]["start/entropy"]) == pytest.approx(1.0, abs=1e-3)  # uniform RSI by default
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     board = EventAccumulator(str(out / "tensorboard"))
