@@ -77,3 +77,49 @@ def reference_stance(
     shuffles as contact (PBHC's masks hold 0.5 for uncertain frames)."""
     kinematic = stance_mask(foot_pos, sole_offset, fps, max_speed, max_height)
     return (contact_mask > 0.0) & (kinematic > 0.5)
+
+
+def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of every run of True in a 1-D bool array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flags.astype(int), [0]])))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def flight_acceleration(com_z: np.ndarray, start: int, stop: int, fps: float) -> float:
+    """Vertical acceleration [m/s^2] of the best parabola through the CoM heights of frames
+    ``start - 1 .. stop`` (the flight and one frame either side): -g in a real flight."""
+    t = np.arange(max(start - 1, 0), min(stop + 1, len(com_z)))
+    if len(t) < 3:
+        return 0.0
+    return float(2.0 * np.polyfit(t / fps, com_z[t], 2)[0])
+
+
+def keep_false_flights_down(
+    stance: np.ndarray,
+    contact_mask: np.ndarray,
+    sole_height: np.ndarray,
+    com_z: np.ndarray,
+    fps: float,
+    free_fall_share: float = 0.5,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Frames where no foot stands (``stance`` (T, feet) bool) are a flight only if the
+    reference's centre of mass falls through them: a parabola fitted to its height must
+    accelerate downwards by at least ``free_fall_share`` g. Anything slower is a retargeting
+    artefact (a floating or sliding walk), and a controller or optimiser that takes it as a
+    flight makes the robot jump. There the feet the contact mask marks keep standing (in
+    the frames it marks them), and in frames it marks none, the foot with the lower sole.
+    Returns the schedule and the [start, stop) of the flights it filled."""
+    from robot.config import GRAVITY
+
+    out = stance.copy()
+    filled = []
+    for start, stop in _runs(~stance.any(axis=1)):
+        if flight_acceleration(com_z, start, stop, fps) <= -free_fall_share * GRAVITY:
+            continue
+        marked = contact_mask[start:stop] > 0.0
+        lowest = np.argmin(sole_height[start:stop], axis=1)
+        none = ~marked.any(axis=1)
+        marked[np.flatnonzero(none), lowest[none]] = True
+        out[start:stop] = marked
+        filled.append((start, stop))
+    return out, filled

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import reference_stance
+from motion.contact import keep_false_flights_down, reference_stance
 from motion.format import RobotMotion
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
@@ -57,6 +57,9 @@ class OptimizeConfig:
     torque_margin: float = 0.95  # joint torques within this share of the effort limits
     stance_max_speed: float = 0.5  # the QP's stance test: reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and its sole lower than this [m]
+    # frames with no foot standing whose CoM does not fall freely are not a flight: the feet
+    # the contact mask marks stand through them (motion.contact.keep_false_flights_down)
+    keep_false_flights_down: bool = True
     max_iter: int = 500
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
@@ -89,6 +92,7 @@ class OptimizeReport:
     windows: list[WindowReport]
     distance_mm_mean: float = 0.0  # metric bodies, world frame, against the original
     distance_mm_per_body: dict = field(default_factory=dict)
+    kept_down_flights: list = field(default_factory=list)  # [start, stop) frames, not flights
     max_root_residual: float = 0.0
     peak_torque_ratio: float = 0.0
     min_zmp_margin_mm: float = 0.0
@@ -215,13 +219,24 @@ def configurations(robot: RobotModel, motion: RobotMotion) -> np.ndarray:
     return qs
 
 
-def reference_schedule(robot: RobotModel, motion: RobotMotion, config: OptimizeConfig) -> np.ndarray:
-    """Stance per frame and foot (T, feet) bool: the mask where the reference foot stands."""
+def reference_schedule(
+    robot: RobotModel, motion: RobotMotion, config: OptimizeConfig
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Stance per frame and foot (T, feet) bool: the mask where the reference foot stands,
+    with the flights the reference does not fall through kept down
+    (``motion.contact.keep_false_flights_down``); and those flights' [start, stop)."""
+    from motion.dynamics_filter import com_path
+
     feet = robot.config.feet_bodies
     pos = robot.body_positions(motion.root_pos, motion.root_quat, motion.dof_pos, feet)
     sole = -support.sole_points(robot)[feet[0]][0, 2]
-    return reference_stance(
+    stance = reference_stance(
         pos, motion.contact_mask, sole, motion.fps, config.stance_max_speed, config.stance_max_height
+    )
+    if not config.keep_false_flights_down:
+        return stance, []
+    return keep_false_flights_down(
+        stance, motion.contact_mask, pos[..., 2] - sole, com_path(motion, robot)[:, 2], motion.fps
     )
 
 
@@ -323,7 +338,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
     n = ref.num_frames
     ref_q = configurations(robot, ref)
     ref_bodies = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos)
-    stance = reference_schedule(robot, ref, config)
+    stance, kept_down = reference_schedule(robot, ref, config)
     problem = _Problem(robot, config)
     size = max(int(round(config.window * config.fps)), 8)
     step = max(size - int(round(config.overlap * config.fps)), 4)
@@ -385,6 +400,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         contact_mask=stance.astype(float),
     )
     report = _report(robot, problem, ref, out, forces, stance, windows, source)
+    report.kept_down_flights = [list(run) for run in kept_down]
     # a controller may take this motion's steps as they are (wbc.schedule: no swing skipping)
     out.meta = {**ref.meta, "dynamically_feasible": report.feasible}
     report.seconds = time.perf_counter() - started
