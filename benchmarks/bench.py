@@ -56,6 +56,9 @@ class Job:
     score_frames: int | None = None  # score only the first N reference frames of the whole-clip rollout
     push_velocity: float = PUSH.push_velocity  # PBHC's push: a 0.1 m/s velocity kick ...
     push_interval: tuple[float, float] = PUSH.push_interval  # ... every 5-10 s
+    # the motion the metrics compare with, if not the tracked one: e.g. the original of a
+    # clip `motion optimize` made feasible (the robot tracks the optimised one)
+    score_against: str = ""
 
 
 def default_controllers() -> list[str]:
@@ -118,6 +121,11 @@ def run_job(job: Job) -> dict:
             controller, motion, seed=job.seed, world_config=world_config, init_dof_noise=job.init_noise
         )
         achieved, reference = traj.achieved, traj.reference
+        if job.score_against:
+            row["scored_against"] = job.score_against
+            from benchmarks.track import same_frames
+
+            reference = same_frames(load_motion(job.score_against), reference)
         if job.score_frames is not None:
             reference = reference.slice(0, min(job.score_frames, reference.num_frames))
             achieved = achieved.slice(0, min(achieved.num_frames, reference.num_frames))
@@ -204,9 +212,14 @@ def run_bench(
     score_frames: int | None = None,
     push_velocity: float = PUSH.push_velocity,
     push_interval: tuple[float, float] = PUSH.push_interval,
+    score_against: list[str] | None = None,
 ) -> list[dict]:
+    """``score_against``: per motion (same order), the motion to score against instead."""
+    if score_against is not None and len(score_against) != len(motions):
+        raise ValueError(f"{len(score_against)} motions to score against for {len(motions)} motions tracked")
+    against = dict(zip(motions, score_against or [""] * len(motions), strict=True))
     jobs = [
-        Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval))
+        Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval), against[m])
         for m in motions
         for c in controllers
         for s in range(seeds)
@@ -239,6 +252,7 @@ def run_bench(
         "push_velocity": push_velocity,
         "push_interval": list(push_interval),
         "score_frames": score_frames,
+        "score_against": score_against or [],
         "wall_s": wall,
         "cpu": os.cpu_count(),
     }
@@ -294,6 +308,13 @@ def main(argv: list[str] | None = None) -> int:
         help="roll out the whole clip but score (metrics and ELR) only its first N control frames",
     )
     parser.add_argument(
+        "--score-against",
+        nargs="+",
+        metavar="MOTION",
+        help="one per --motions entry, in order: score each tracked motion against this one instead "
+        "(e.g. track `motion optimize`'s output, score against the original clip)",
+    )
+    parser.add_argument(
         "--quick", action="store_true", help="small preset: pd and qp on slow_squat, 1 seed, 3 s"
     )
     args = parser.parse_args(argv)
@@ -309,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
         motions = expand_motions(args.motions or builtin_motions())
         seeds = args.seeds
     controllers = controllers + [f"onnx:{p}" for p in args.onnx]
+    if args.score_against and len(args.score_against) != len(motions):
+        parser.error(f"--score-against: {len(args.score_against)} motions for {len(motions)} in --motions")
     table = run_bench(
         controllers,
         motions,
@@ -322,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         score_frames=args.score_frames,
         push_velocity=args.push_velocity,
         push_interval=tuple(args.push_interval),
+        score_against=args.score_against,
     )
     print(markdown_table(table))
     print(f"wrote {args.out}/results.json, metrics.csv, metrics.md, summary.png")

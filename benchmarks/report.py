@@ -79,6 +79,8 @@ def aggregate(rows: list[dict]) -> list[dict]:
     for (controller, motion), runs in groups.items():
         ok = [r for r in runs if "error" not in r]
         entry = {"controller": controller, "motion": motion, "tier": runs[0]["tier"], "seeds": len(runs)}
+        if runs[0].get("scored_against"):
+            entry["scored_against"] = runs[0]["scored_against"]
         if not ok:
             entry["error"] = runs[0]["error"]
         else:
@@ -135,6 +137,8 @@ def markdown_table(table: list[dict], title: str = "") -> str:
                     )
                     cells.append(f"**{text}**" if len(group) > 1 and e[f"{k}_mean"] == best[k] else text)
                 name = Path(motion).stem
+                if e.get("scored_against"):
+                    name += f" (scored against {Path(e['scored_against']).stem})"
                 controller = e["controller"] if len(e["controller"]) < 40 else "…" + e["controller"][-37:]
                 lines.append(f"| {tier} | {name} | {controller} | " + " | ".join(cells) + " |")
     errors = [e for e in table if "error" in e]

@@ -46,7 +46,7 @@ def track(
     for seed in range(seeds):
         controller = make_controller(controller_spec)
         traj = rollout(controller, motion, seed=seed, init_dof_noise=init_dof_noise, progress=progress)
-        scored = traj.reference if score_against is None else _same_frames(score_against, traj.reference)
+        scored = traj.reference if score_against is None else same_frames(score_against, traj.reference)
         metrics = tracking_metrics(traj.achieved, scored)
         rollouts.append(
             {
@@ -78,7 +78,7 @@ def track(
     }
 
 
-def _same_frames(original: RobotMotion, tracked: RobotMotion) -> RobotMotion:
+def same_frames(original: RobotMotion, tracked: RobotMotion) -> RobotMotion:
     """``original`` at ``tracked``'s rate and frame count (ValueError if they do not last as long)."""
     out = original.resample(tracked.fps)
     if abs(out.num_frames - tracked.num_frames) > 1:

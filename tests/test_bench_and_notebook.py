@@ -142,3 +142,31 @@ def test_track_scores_against_another_reference():
     assert against["mean"]["E_g_mpbpe_mm"] > plain["E_g_mpbpe_mm"] + 20.0
     assert against["mean"]["E_mpbpe_mm"] == pytest.approx(plain["E_mpbpe_mm"], abs=1e-6)
     assert against["scored_against"] == lifted.name
+
+
+def test_bench_scores_against_another_reference_and_says_so(tmp_path):
+    """The bench's ``--score-against``: the same rollout as ``track``'s, the table names the
+    motion scored against, and one that does not last as long is an error row."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from benchmarks.bench import run_bench
+    from benchmarks.report import markdown_table
+    from benchmarks.track import track
+    from motion.io import load_motion, save_motion
+
+    motion = load_motion("slow_squat").slice(0, 40)
+    tracked, lifted, short = tmp_path / "tracked.npz", tmp_path / "lifted.npz", tmp_path / "short.npz"
+    save_motion(motion, tracked)
+    save_motion(replace(motion, root_pos=motion.root_pos + np.array([0.0, 0.0, 0.05])), lifted)
+    save_motion(motion.slice(0, 20), short)
+    table = run_bench(
+        ["pd"], [str(tracked)], 1, tmp_path / "bench", score_against=[str(lifted)], progress=False
+    )
+    expected = track(motion, "pd", seeds=1, init_dof_noise=0.02, score_against=load_motion(lifted))["mean"]
+    assert table[0]["E_g_mpbpe_mm_mean"] == pytest.approx(expected["E_g_mpbpe_mm"], rel=1e-9)
+    assert table[0]["E_g_mpbpe_mm_mean"] > 30.0  # it is the lifted copy the robot was compared with
+    assert "tracked (scored against lifted)" in markdown_table(table)
+    bad = run_bench(["pd"], [str(tracked)], 1, tmp_path / "bad", score_against=[str(short)], progress=False)
+    assert "lasts" in bad[0]["error"]

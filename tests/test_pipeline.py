@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from motion.contact import pbhc_contact_mask
+from motion.contact import flight_acceleration, keep_false_flights_down, pbhc_contact_mask
 from motion.correct import correct_height, lowest_sole_height
 from motion.filter import FilterConfig, stability_filter
 from motion.io import load_motion
@@ -86,6 +86,37 @@ def test_contact_mask_on_a_synthetic_stepping_sequence():
     agree = (mask == truth).mean()
     assert agree > 0.93
     assert ((mask == 1) & (truth == 1)).sum() >= 0.9 * truth.sum()
+
+
+def test_a_flight_the_com_does_not_fall_through_is_kept_down():
+    """Two gaps of 8 frames with no foot standing (50 fps). With the CoM falling freely
+    (z = z0 + v t - g t^2 / 2) the gap is a flight and stays one; with the CoM at a constant
+    height (a floating walk) the feet the mask marks stand, and the lower foot where the
+    mask marks none."""
+    from robot.config import GRAVITY
+
+    fps, frames = 50.0, 60
+    stance = np.ones((frames, 2), dtype=bool)
+    stance[10:18] = False
+    stance[40:48] = False
+    mask = np.ones((frames, 2))
+    mask[40:48, 1] = 0.0  # the right foot swings in the second gap ...
+    mask[44:48, 0] = 0.0  # ... and the mask marks neither foot for its last 4 frames
+    sole = np.zeros((frames, 2))
+    sole[44:48, 0], sole[44:48, 1] = 0.02, 0.08  # the left sole is the lower there
+    t = np.arange(frames) / fps
+    com_z = np.full(frames, 0.7)
+    jump = (t >= 9 / fps) & (t <= 18 / fps)
+    tj = t[jump] - t[jump][0]
+    com_z[jump] = 0.7 + 1.0 * tj - 0.5 * GRAVITY * tj**2
+    assert flight_acceleration(com_z, 10, 18, fps) == pytest.approx(-GRAVITY, rel=1e-6)
+    assert flight_acceleration(com_z, 40, 48, fps) == pytest.approx(0.0, abs=1e-9)
+    out, filled = keep_false_flights_down(stance, mask, sole, com_z, fps)
+    assert filled == [(40, 48)]
+    assert not out[10:18].any()  # the real flight stays a flight
+    assert out[40:44, 0].all() and not out[40:44, 1].any()  # the foot the mask marks
+    assert out[44:48, 0].all() and not out[44:48, 1].any()  # the lower sole
+    assert (out[:10] == stance[:10]).all() and (out[18:40] == stance[18:40]).all()
 
 
 @pytest.mark.parametrize("clip", ["scaled_131_01", "scaled_131_03"])
