@@ -99,3 +99,19 @@ class StartSampler:
         if failures.shape != self.failures.shape:
             raise ValueError(f"start sampler: {failures.size} bins saved, this clip has {self.num_bins}")
         self.failures = failures
+
+
+# progress.csv: where episode starts are drawn from (rl.sampling): the phase of the middle of
+# the most likely start bin, that bin's probability, and the distribution's entropy relative
+# to uniform over the bins (1: uniform)
+START_COLUMNS = ("start/top_phase", "start/top_share", "start/entropy")
+
+
+def start_distribution_row(p: np.ndarray) -> dict[str, float]:
+    top = int(np.argmax(p))
+    entropy = -float(np.sum(p[p > 0] * np.log(p[p > 0]))) / np.log(len(p)) if len(p) > 1 else 1.0
+    return {
+        "start/top_phase": round((top + 0.5) / len(p), 3),
+        "start/top_share": round(float(p[top]), 4),
+        "start/entropy": round(entropy, 4),
+    }

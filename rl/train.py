@@ -28,7 +28,7 @@ from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
 from rl.evaluation import Evaluation
 from rl.ppo import PPO, ActorCritic, PPOConfig, gae
-from rl.sampling import AdaptiveSamplingConfig
+from rl.sampling import START_COLUMNS, AdaptiveSamplingConfig, start_distribution_row
 from rl.spaces import num_actions
 from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
 
@@ -73,21 +73,6 @@ PPO_STATS = (
     "bc_loss",
     "anchor_loss",
 )  # progress.csv
-
-# progress.csv: where episode starts are drawn from (rl.sampling): the phase of the middle of
-# the most likely start bin, that bin's probability, and the distribution's entropy relative
-# to uniform over the bins (1: uniform)
-START_COLUMNS = ("start/top_phase", "start/top_share", "start/entropy")
-
-
-def start_distribution_row(p: np.ndarray) -> dict[str, float]:
-    top = int(np.argmax(p))
-    entropy = -float(np.sum(p[p > 0] * np.log(p[p > 0]))) / np.log(len(p)) if len(p) > 1 else 1.0
-    return {
-        "start/top_phase": round((top + 0.5) / len(p), 3),
-        "start/top_share": round(float(p[top]), 4),
-        "start/entropy": round(entropy, 4),
-    }
 
 
 class Runner:
