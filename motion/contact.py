@@ -123,3 +123,22 @@ def keep_false_flights_down(
         out[start:stop] = marked
         filled.append((start, stop))
     return out, filled
+
+
+def hold_short_swings(stance: np.ndarray, min_frames: int) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """A foot off the floor for fewer than ``min_frames`` between two stances, while another
+    foot stands throughout, stays down (``stance`` (T, feet) bool). Such a swing is a flicker
+    of the contact mask, not a step: taken as one, it lets a foot jump to a new footprint
+    within a few frames, an impulse an optimiser can write but no controller can follow. (A
+    short gap with a flight in it is a hop and stays.) Returns the schedule and the (foot,
+    start, stop) of the swings held down."""
+    out = stance.copy()
+    held = []
+    for foot in range(stance.shape[1]):
+        others = np.delete(stance, foot, axis=1).any(axis=1)
+        for start, stop in _runs(~stance[:, foot]):
+            short = stop - start < min_frames and others[start:stop].all()
+            if start > 0 and stop < len(stance) and short:
+                out[start:stop, foot] = True
+                held.append((foot, start, stop))
+    return out, held

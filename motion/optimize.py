@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import keep_false_flights_down, reference_stance
+from motion.contact import hold_short_swings, keep_false_flights_down, reference_stance
 from motion.format import RobotMotion
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
@@ -60,6 +60,8 @@ class OptimizeConfig:
     # frames with no foot standing whose CoM does not fall freely are not a flight: the feet
     # the contact mask marks stand through them (motion.contact.keep_false_flights_down)
     keep_false_flights_down: bool = True
+    # a swing shorter than this is a flicker of the mask: the foot stays down [s] (0: off)
+    min_swing_time: float = 0.2
     max_iter: int = 500
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
@@ -233,11 +235,14 @@ def reference_schedule(
     stance = reference_stance(
         pos, motion.contact_mask, sole, motion.fps, config.stance_max_speed, config.stance_max_height
     )
-    if not config.keep_false_flights_down:
-        return stance, []
-    return keep_false_flights_down(
-        stance, motion.contact_mask, pos[..., 2] - sole, com_path(motion, robot)[:, 2], motion.fps
-    )
+    kept_down: list[tuple[int, int]] = []
+    if config.keep_false_flights_down:
+        stance, kept_down = keep_false_flights_down(
+            stance, motion.contact_mask, pos[..., 2] - sole, com_path(motion, robot)[:, 2], motion.fps
+        )
+    if config.min_swing_time > 0:
+        stance, _ = hold_short_swings(stance, int(round(config.min_swing_time * motion.fps)))
+    return stance, kept_down
 
 
 def _intervals(stance: np.ndarray) -> list[tuple[int, int]]:

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from motion.contact import flight_acceleration, keep_false_flights_down, pbhc_contact_mask
+from motion.contact import flight_acceleration, hold_short_swings, keep_false_flights_down, pbhc_contact_mask
 from motion.correct import correct_height, lowest_sole_height
 from motion.filter import FilterConfig, stability_filter
 from motion.io import load_motion
@@ -117,6 +117,18 @@ def test_a_flight_the_com_does_not_fall_through_is_kept_down():
     assert out[40:44, 0].all() and not out[40:44, 1].any()  # the foot the mask marks
     assert out[44:48, 0].all() and not out[44:48, 1].any()  # the lower sole
     assert (out[:10] == stance[:10]).all() and (out[18:40] == stance[18:40]).all()
+
+
+def test_a_swing_of_a_few_frames_is_held_down_unless_it_is_a_hop():
+    """The left foot leaves for 3 frames while the right stands (a flicker: held down), then
+    for 12 (a step: kept); both feet leave for 3 frames (a hop: kept)."""
+    stance = np.ones((60, 2), dtype=bool)
+    stance[10:13, 0] = False
+    stance[20:32, 0] = False
+    stance[40:43] = False
+    out, held = hold_short_swings(stance, min_frames=10)
+    assert held == [(0, 10, 13)]
+    assert out[10:13, 0].all() and not out[20:32, 0].any() and not out[40:43].any()
 
 
 @pytest.mark.parametrize("clip", ["scaled_131_01", "scaled_131_03"])
