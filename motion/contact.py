@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+MIN_SWING_TIME = 0.2  # [s] a swing shorter than this is a flicker of the mask (hold_short_swings)
+
 
 def pbhc_contact_mask(foot_pos: np.ndarray, eps_vel: float = 0.002, eps_height: float = 0.2) -> np.ndarray:
     """Eq. 2 of the paper on foot positions (T, F, 3) -> mask (T, F) in {0, 1}.

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import hold_short_swings, keep_false_flights_down, reference_stance
+from motion.contact import MIN_SWING_TIME, hold_short_swings, keep_false_flights_down, reference_stance
 from motion.format import RobotMotion
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
@@ -61,7 +61,7 @@ class OptimizeConfig:
     # the contact mask marks stand through them (motion.contact.keep_false_flights_down)
     keep_false_flights_down: bool = True
     # a swing shorter than this is a flicker of the mask: the foot stays down [s] (0: off)
-    min_swing_time: float = 0.2
+    min_swing_time: float = MIN_SWING_TIME
     max_iter: int = 500
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)

@@ -741,3 +741,24 @@ def test_charleston_kicks_that_cannot_be_performed_are_not_taken(shared_data):
         for seed in range(2)
     ]
     assert np.mean(kept_down) > np.mean(taken) + 0.15
+
+
+def test_clean_schedule_holds_a_mask_flicker_and_a_false_flight_down():
+    """slow_squat stands on both feet throughout; its mask is given a 3-frame gap on the
+    left foot (a flicker) and a 5-frame gap on both (a "flight" its CoM does not fall
+    through). The plain schedule (before swing skipping) takes both;
+    ``schedule__clean_schedule`` keeps the feet down there and nowhere else changes."""
+    motion = load_motion("slow_squat").resample(50.0)
+    mask = motion.contact_mask.copy()
+    mask[40:43, 0] = 0.0
+    mask[80:85] = 0.0
+    motion = replace(motion, contact_mask=mask)
+    state = World().reset(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0])
+    plain, cleaned = QPController(), QPController(qp_config(schedule__clean_schedule=True))
+    plain.reset(motion, state)
+    cleaned.reset(motion, state)
+    before, after = plain.schedule.reference_stance, cleaned.schedule.reference_stance
+    assert not before[40:43, 0].any() and not before[80:85].any()
+    assert after[40:43, 0].all() and after[80:85].all()
+    elsewhere = np.r_[0:40, 43:80, 85 : motion.num_frames]
+    np.testing.assert_array_equal(after[elsewhere], before[elsewhere])

@@ -41,6 +41,11 @@ class ScheduleConfig:
     kinematic_schedule: bool = True  # also require the reference foot to be slow and low
     stance_max_speed: float = 0.5  # reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and sole lower than this [m] may be scheduled as stance
+    # clean the kinematic schedule as `motion optimize` does (motion.contact): no flight the
+    # reference's CoM does not fall through, no swing under 0.2 s while the other foot stands.
+    # Off by default (the committed tables); on it finishes more of every clip the QP falls on
+    # (docs/qp.md)
+    clean_schedule: bool = False
     max_liftoff_delay: float = 0.5  # wait this long at most for the balance check [s]
     # the lift-off waits for the capture point c + c'/w (w = sqrt(g / h)) to be over the
     # staying feet, not the CoM: a CoM moving away from them is not yet balanced on them
