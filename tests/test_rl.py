@@ -324,6 +324,9 @@ def test_residual_checkpoint_rebuilds_the_base_qp_it_was_trained_over(tmp_path):
     del partial["schedule"]["liftoff_capture_point"]  # a record must name every field: no silent defaults
     with pytest.raises(ValueError, match="liftoff_capture_point"):
         qp_config_from_json(json.dumps(partial))
+    before = json.loads(qp_config_json(qp_config(backend="daqp")))
+    del before["schedule"]["clean_schedule"]  # added later, its default the behaviour before it
+    assert qp_config_from_json(json.dumps(before)) == qp_config(backend="daqp")
     flat = {
         leaf: value
         for group in json.loads(qp_config_json(QPConfig())).values()

@@ -11,6 +11,11 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from types import MappingProxyType
+
+# field metadata: added after residual checkpoints recorded their base QP, with a default that
+# is the behaviour before it (a record without the field means that default)
+LATER = MappingProxyType({"added_later": True})
 
 
 @dataclass
@@ -45,7 +50,7 @@ class ScheduleConfig:
     # reference's CoM does not fall through, no swing under 0.2 s while the other foot stands.
     # Off by default (the committed tables); on it finishes more of every clip the QP falls on
     # (docs/qp.md)
-    clean_schedule: bool = False
+    clean_schedule: bool = field(default=False, metadata=LATER)
     max_liftoff_delay: float = 0.5  # wait this long at most for the balance check [s]
     # the lift-off waits for the capture point c + c'/w (w = sqrt(g / h)) to be over the
     # staying feet, not the CoM: a CoM moving away from them is not yet balanced on them
@@ -184,7 +189,8 @@ def qp_config_from_json(record: str | None) -> QPConfig:
     """The ``QPConfig`` a residual checkpoint recorded for its base controller: JSON of
     every group and field. A record that lacks a field, or has one this version does not
     know, is an error: the base would silently differ from the one the policy was trained
-    over."""
+    over. The exception: a field added after records were written whose default is the
+    behaviour before it (``metadata=LATER``) takes that default."""
     if not record:
         raise ValueError("the checkpoint records no base QP configuration (base_qp)")
     groups = json.loads(record)
@@ -198,7 +204,8 @@ def qp_config_from_json(record: str | None) -> QPConfig:
     for name, cls in known.items():
         fields = groups[name]
         names = {f.name for f in dataclasses.fields(cls)}
-        unknown, missing = sorted(set(fields) - names), sorted(names - set(fields))
+        later = {f.name for f in dataclasses.fields(cls) if f.metadata.get("added_later")}
+        unknown, missing = sorted(set(fields) - names), sorted(names - set(fields) - later)
         if unknown:
             raise ValueError(f"recorded QP config has fields this version lacks: {unknown}")
         if missing:
