@@ -217,10 +217,10 @@ def run_bench(
     """``score_against``: per motion (same order), the motion to score against instead."""
     if score_against is not None and len(score_against) != len(motions):
         raise ValueError(f"{len(score_against)} motions to score against for {len(motions)} motions tracked")
-    against = dict(zip(motions, score_against or [""] * len(motions), strict=True))
+    against = score_against or [""] * len(motions)
     jobs = [
-        Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval), against[m])
-        for m in motions
+        Job(c, m, s, init_noise, dr, pushes, score_frames, push_velocity, tuple(push_interval), a)
+        for m, a in zip(motions, against, strict=True)
         for c in controllers
         for s in range(seeds)
     ]

@@ -129,18 +129,35 @@ def keep_false_flights_down(
 
 def hold_short_swings(stance: np.ndarray, min_frames: int) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """A foot off the floor for fewer than ``min_frames`` between two stances, while another
-    foot stands throughout, stays down (``stance`` (T, feet) bool). Such a swing is a flicker
-    of the contact mask, not a step: taken as one, it lets a foot jump to a new footprint
-    within a few frames, an impulse an optimiser can write but no controller can follow. (A
-    short gap with a flight in it is a hop and stays.) Returns the schedule and the (foot,
-    start, stop) of the swings held down."""
+    foot stands throughout (``motion.feasibility.single_support_swings``), stays down
+    (``stance`` (T, feet) bool). Such a swing is a flicker of the contact mask, not a step:
+    taken as one, it lets a foot jump to a new footprint within a few frames, an impulse an
+    optimiser can write but no controller can follow. (A short gap with a flight in it is a
+    hop and stays.) Returns the schedule and the (foot, start, stop) of the swings held down."""
+    from motion.feasibility import single_support_swings
+
     out = stance.copy()
-    held = []
-    for foot in range(stance.shape[1]):
-        others = np.delete(stance, foot, axis=1).any(axis=1)
-        for start, stop in _runs(~stance[:, foot]):
-            short = stop - start < min_frames and others[start:stop].all()
-            if start > 0 and stop < len(stance) and short:
-                out[start:stop, foot] = True
-                held.append((foot, start, stop))
+    held = [(foot, a, b) for foot, a, b in single_support_swings(stance) if b - a < min_frames]
+    for foot, a, b in held:
+        out[a:b, foot] = True
     return out, held
+
+
+def clean_stance(
+    stance: np.ndarray,
+    contact_mask: np.ndarray,
+    sole_height: np.ndarray,
+    com_z: np.ndarray,
+    fps: float,
+    keep_flights_down: bool = True,
+    min_swing_time: float = MIN_SWING_TIME,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """The two cleanings of a kinematic schedule, in order: ``keep_false_flights_down``
+    (if ``keep_flights_down``), then ``hold_short_swings`` (``min_swing_time`` [s] > 0).
+    Returns the schedule and the flights kept down."""
+    kept_down: list[tuple[int, int]] = []
+    if keep_flights_down:
+        stance, kept_down = keep_false_flights_down(stance, contact_mask, sole_height, com_z, fps)
+    if min_swing_time > 0:
+        stance, _ = hold_short_swings(stance, int(round(min_swing_time * fps)))
+    return stance, kept_down

@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import MIN_SWING_TIME, hold_short_swings, keep_false_flights_down, reference_stance
+from motion.contact import MIN_SWING_TIME, clean_stance, reference_stance
 from motion.format import RobotMotion
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
@@ -225,8 +225,8 @@ def reference_schedule(
     robot: RobotModel, motion: RobotMotion, config: OptimizeConfig
 ) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Stance per frame and foot (T, feet) bool: the mask where the reference foot stands,
-    with the flights the reference does not fall through kept down
-    (``motion.contact.keep_false_flights_down``); and those flights' [start, stop)."""
+    cleaned by ``motion.contact.clean_stance`` (flights the reference does not fall through
+    kept down, mask flickers held); and the flights kept down, [start, stop)."""
     from motion.dynamics_filter import com_path
 
     feet = robot.config.feet_bodies
@@ -235,20 +235,10 @@ def reference_schedule(
     stance = reference_stance(
         pos, motion.contact_mask, sole, motion.fps, config.stance_max_speed, config.stance_max_height
     )
-    kept_down: list[tuple[int, int]] = []
-    if config.keep_false_flights_down:
-        stance, kept_down = keep_false_flights_down(
-            stance, motion.contact_mask, pos[..., 2] - sole, com_path(motion, robot)[:, 2], motion.fps
-        )
-    if config.min_swing_time > 0:
-        stance, _ = hold_short_swings(stance, int(round(config.min_swing_time * motion.fps)))
-    return stance, kept_down
-
-
-def _intervals(stance: np.ndarray) -> list[tuple[int, int]]:
-    padded = np.concatenate([[False], stance, [False]]).astype(int)
-    edges = np.flatnonzero(np.diff(padded))
-    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+    return clean_stance(
+        stance, motion.contact_mask, pos[..., 2] - sole, com_path(motion, robot)[:, 2], motion.fps,
+        config.keep_false_flights_down, config.min_swing_time,
+    )  # fmt: skip
 
 
 def _solve_window(

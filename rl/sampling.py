@@ -82,7 +82,7 @@ class StartSampler:
         c = self.config
         kernel = c.kernel_decay ** np.arange(c.kernel_size)
         padded = np.concatenate([self.failures, np.full(c.kernel_size - 1, self.failures[-1])])
-        smoothed = np.array([kernel @ padded[b : b + c.kernel_size] for b in range(self.num_bins)])
+        smoothed = np.convolve(padded, kernel[::-1], mode="valid")  # sum_k w_k f_(b+k)
         return c.uniform_ratio * uniform + (1.0 - c.uniform_ratio) * smoothed / smoothed.sum()
 
     def sample(self) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from motion.contact import MIN_SWING_TIME, hold_short_swings, keep_false_flights_down, reference_stance
+from motion.contact import clean_stance, reference_stance
 from motion.feasibility import check_feasibility, infeasible_swings
 from motion.format import RobotMotion
 from robot.model import RobotModel
@@ -50,10 +50,9 @@ class ContactSchedule:
             feet, motion.contact_mask, sole, motion.fps, cfg.stance_max_speed, cfg.stance_max_height
         )
         if cfg.clean_schedule:
-            stance, _ = keep_false_flights_down(
+            stance, _ = clean_stance(
                 stance, motion.contact_mask, feet[..., 2] - sole, ref.com[:, 2], motion.fps
             )
-            stance, _ = hold_short_swings(stance, int(round(MIN_SWING_TIME * motion.fps)))
         return stance.astype(float)
 
     def _infeasible_swings(self, motion: RobotMotion, robot: RobotModel) -> list[tuple[int, int, int]]:
