@@ -107,6 +107,56 @@ def measure_qp(
     return rows
 
 
+_QP_BASELINE_SCRIPT = """
+import json, sys
+from benchmarks.perf import measure_qp
+backends, motion, steps, without_plan = json.loads(sys.argv[1])
+print(json.dumps(measure_qp(backends, motion_name=motion, steps=steps, without_plan=without_plan)))
+"""
+
+
+def compare_qp_trees(
+    tree: str | Path,
+    backends: list[str],
+    motion_name: str = "front_kick",
+    steps: int = 150,
+    rounds: int = 3,
+    without_plan: bool = False,
+) -> list[dict]:
+    """The QP step of this tree against the source tree ``tree`` (e.g. a worktree of an
+    old commit), rounds alternating between the two (this process, then a subprocess whose
+    imports resolve to ``tree``), so that a shared machine's slow spells fall on both.
+    Per variant: the median over rounds of each side's median step, and their ratio."""
+    import json
+    import os
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+    arg = json.dumps([backends, str(Path(motion_name).resolve()) if Path(motion_name).exists() else motion_name,
+                      steps, without_plan])  # fmt: skip
+    ours: dict[str, list[float]] = {}
+    theirs: dict[str, list[float]] = {}
+    for _ in range(rounds):
+        for row in measure_qp(backends, motion_name=motion_name, steps=steps, without_plan=without_plan):
+            ours.setdefault(row["backend"], []).append(row["step_median_us"])
+        out = subprocess.run(
+            [sys.executable, "-c", _QP_BASELINE_SCRIPT, arg],
+            env=env, cwd=str(tree), capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        for row in json.loads(out.stdout.strip().splitlines()[-1]):
+            theirs.setdefault(row["backend"], []).append(row["step_median_us"])
+    return [
+        {
+            "backend": b,
+            "step_median_us": float(np.median(ours[b])),
+            "baseline_step_median_us": float(np.median(theirs[b])),
+            "ratio": float(np.median(theirs[b]) / np.median(ours[b])),
+            "rounds": rounds,
+        }
+        for b in ours
+    ]
+
+
 def measure_retarget(frames: int = 300) -> dict:
     """Retargeting speed [frames/s] on the robot's own FK of a built-in motion (known answer)."""
     from motion.io import load_motion
@@ -261,8 +311,12 @@ def main(argv: list[str] | None = None) -> int:
         "--baseline-tree",
         type=Path,
         help="with --train: also time this source tree's training (e.g. a worktree of an old commit) "
-        "at 8x96, 1 thread, in the same run",
+        "at 8x96, 1 thread, in the same run; with --qp: its QP step, in rounds alternating with ours",
     )
+    parser.add_argument(
+        "--qp-motion", default="front_kick", help="with --qp: the motion tracked (a name or a file)"
+    )
+    parser.add_argument("--qp-steps", type=int, default=150, help="with --qp: control steps per rollout")
     args = parser.parse_args(argv)
     if args.optimize:
         from benchmarks.perf_optimize import print_optimize
@@ -350,17 +404,34 @@ def main(argv: list[str] | None = None) -> int:
         backends = args.qp or ["proxqp"] + [
             b for b in ("daqp", "osqp", "quadprog") if b in qpsolvers.available_solvers
         ]
+        motion = args.qp_motion
         print(
-            f"\nQP controller on front_kick, one control step [us] (median / p90 over {args.repeats} rounds);"
+            f"\nQP controller on {motion}, one control step [us] (median / p90 over {args.repeats} rounds);"
             " backend proxqp = ProxQP dense direct"
         )
         print(f"{'backend':<17}{'pinocchio':>16}{'assemble':>16}{'solve':>16}{'step':>16}{'RTF':>8}  fell")
-        for row in measure_qp(backends, repeats=args.repeats, without_plan=args.no_plan):
+        rows = measure_qp(
+            backends, motion_name=motion, steps=args.qp_steps, repeats=args.repeats, without_plan=args.no_plan
+        )
+        for row in rows:
             cells = "".join(
                 f"{row[f'{k}_median_us']:>8.0f} /{row[f'{k}_p90_us']:>6.0f}"
                 for k in ("pinocchio", "assemble", "solve", "step")
             )
             print(f"{row['backend']:<17}{cells}{row['realtime_factor']:>8.2f}  {row['fell']}")
+        if args.baseline_tree is not None:
+            print(
+                f"\nthis tree against {args.baseline_tree}, QP step median [us] (median over"
+                f" {args.repeats} alternating rounds of one rollout each)"
+            )
+            print(f"{'backend':<17}{'this tree':>11}{'baseline':>11}{'speed-up':>10}")
+            for row in compare_qp_trees(
+                args.baseline_tree, backends, motion, args.qp_steps, args.repeats, args.no_plan
+            ):
+                print(
+                    f"{row['backend']:<17}{row['step_median_us']:>11.0f}{row['baseline_step_median_us']:>11.0f}"
+                    f"{row['ratio']:>9.2f}x"
+                )
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -14,11 +15,14 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise hull vertices of 2-D points (N, 2), without collinear vertices
     (Andrew's monotone chain: for the handful of sole corners a control step has, ~10x
     cheaper than a Qhull call). Collinear points give the two extremes; one point itself."""
-    pts = np.asarray(points, dtype=float)
-    if len(pts) < 3:
-        return pts
-    order = np.lexsort((pts[:, 1], pts[:, 0]))
-    rows = pts[order].tolist()
+    return np.array(_hull_rows(np.asarray(points, dtype=float).tolist()))
+
+
+def _hull_rows(rows: list) -> list:
+    """``convex_hull`` on a list of ``[x, y]`` rows, returning rows (sorted by x, then y)."""
+    if len(rows) < 3:
+        return rows
+    rows = sorted(rows)
 
     def half(seq: list) -> list:
         chain: list = []
@@ -34,8 +38,8 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     lower, upper = half(rows), half(rows[::-1])
     hull = lower[:-1] + upper[:-1]
     if len(hull) < 3:  # all points on one line
-        return np.array([rows[0], rows[-1]]) if rows[0] != rows[-1] else np.array([rows[0]])
-    return np.array(hull)
+        return [rows[0], rows[-1]] if rows[0] != rows[-1] else [rows[0]]
+    return hull
 
 
 def _next(vertices: np.ndarray) -> np.ndarray:
@@ -50,14 +54,31 @@ def _previous(vertices: np.ndarray) -> np.ndarray:
 
 def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     """Move every vertex towards the centroid by ``margin`` (keeps at least the centroid)."""
-    centre = hull.mean(axis=0)
-    d = hull - centre
-    dist = np.linalg.norm(d, axis=1, keepdims=True)
-    scale = np.clip((dist - margin) / np.maximum(dist, 1e-12), 0.0, 1.0)
-    shrunk = centre + d * scale
+    return np.array(_shrink_rows(hull.tolist(), margin))
+
+
+def _shrink_rows(rows: list, margin: float) -> list:
+    """``shrink`` on rows, in scalar arithmetic: the same operations in the same order as
+    the array formula (centroid = sum / n, distances sqrt(dx^2 + dy^2)), so the same bits,
+    at a fraction of the cost of numpy calls on a handful of vertices."""
+    sx, sy = rows[0]
+    for x, y in rows[1:]:
+        sx += x
+        sy += y
+    cx, cy = sx / len(rows), sy / len(rows)
+    shrunk = []
+    for x, y in rows:
+        dx, dy = x - cx, y - cy
+        dist = math.sqrt(dx * dx + dy * dy)
+        scale = min(max((dist - margin) / max(dist, 1e-12), 0.0), 1.0)
+        shrunk.append([cx + dx * scale, cy + dy * scale])
     # vertices that reached the centroid coincide: drop repeats, so no edge has zero length
-    distinct = np.linalg.norm(shrunk - _previous(shrunk), axis=1) > 1e-12
-    return shrunk[distinct] if distinct.any() else shrunk[:1]
+    distinct = []
+    for (px, py), (x, y) in zip(shrunk[-1:] + shrunk[:-1], shrunk, strict=True):
+        ex, ey = x - px, y - py
+        if math.sqrt(ex * ex + ey * ey) > 1e-12:
+            distinct.append([x, y])
+    return distinct or shrunk[:1]
 
 
 def _outward_normals(hull: np.ndarray) -> np.ndarray:
@@ -85,10 +106,23 @@ def halfplanes(hull: np.ndarray, unit: bool = False) -> tuple[np.ndarray, np.nda
     edge's length); None below 3 vertices."""
     if len(hull) < 3:
         return None
-    normals = _outward_normals(hull)
     if unit:
+        normals = _outward_normals(hull)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    return normals, np.einsum("ij,ij->i", normals, hull)
+        return normals, np.einsum("ij,ij->i", normals, hull)
+    normals, offsets = _halfplane_rows(hull.tolist())
+    return np.array(normals), np.array(offsets)
+
+
+def _halfplane_rows(rows: list) -> tuple[list, list]:
+    """The edge-length normals and offsets of ``halfplanes`` in scalar arithmetic (the same
+    bits as the array formula)."""
+    normals, offsets = [], []
+    for (x, y), (nx, ny) in zip(rows, rows[1:] + rows[:1], strict=True):
+        ex, ey = nx - x, ny - y
+        normals.append([ey, -ex])
+        offsets.append(ey * x + -ex * y)
+    return normals, offsets
 
 
 def project(point: np.ndarray, hull: np.ndarray) -> np.ndarray:
@@ -138,8 +172,9 @@ def world_corners(corners: np.ndarray, pos: np.ndarray, rot: np.ndarray) -> np.n
 def support_polygon(corner_sets: list[np.ndarray], margin: float = 0.0) -> np.ndarray:
     """The support polygon of the feet whose world sole corners are given ((K, 2 or 3)
     each): the convex hull of their horizontal parts, shrunk by ``margin`` [m]."""
-    hull = convex_hull(np.vstack([corners[:, :2] for corners in corner_sets]))
-    return shrink(hull, margin) if margin else hull
+    rows = [row[:2] for corners in corner_sets for row in np.asarray(corners).tolist()]
+    hull = _hull_rows(rows)
+    return np.array(_shrink_rows(hull, margin) if margin else hull)
 
 
 def sole_points(robot: RobotModel | None = None, margin: float = 0.0) -> dict[str, np.ndarray]:

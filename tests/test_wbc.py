@@ -319,6 +319,52 @@ def test_shrink_past_the_centroid_keeps_a_valid_polygon():
     np.testing.assert_allclose(support.shrink(tiny, 0.05), [[0.005, 0.005]])
 
 
+def test_scalar_support_geometry_is_the_array_formula_bit_for_bit():
+    """The support helpers work on a handful of vertices in scalar Python for speed; they
+    must give the same bits as the array formulas they replace (centroid = sum / n,
+    distances sqrt(dx^2 + dy^2), offsets n . v), or the QP's rollouts would drift from
+    the recorded probe figures."""
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        points = rng.normal(size=(int(rng.integers(3, 13)), 2)) * rng.choice([0.01, 0.1, 1.0])
+        hull = support.convex_hull(points)
+        for margin in (0.0, 0.01, 0.06, 0.5):
+            centre = hull.mean(axis=0)
+            d = hull - centre
+            dist = np.linalg.norm(d, axis=1, keepdims=True)
+            shrunk = centre + d * np.clip((dist - margin) / np.maximum(dist, 1e-12), 0.0, 1.0)
+            distinct = np.linalg.norm(shrunk - np.roll(shrunk, 1, axis=0), axis=1) > 1e-12
+            expected = shrunk[distinct] if distinct.any() else shrunk[:1]
+            np.testing.assert_array_equal(support.shrink(hull, margin), expected)
+        if len(hull) >= 3:
+            edges = np.roll(hull, -1, axis=0) - hull
+            normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+            got_normals, got_offsets = support.halfplanes(hull)
+            np.testing.assert_array_equal(got_normals, normals)
+            np.testing.assert_array_equal(got_offsets, np.einsum("ij,ij->i", normals, hull))
+
+
+def test_zmp_preview_matrices_are_the_exact_pendulum():
+    """The plan's prediction ``c_k = Pc x0 + Gc p`` (and the velocity rows) is the linear
+    inverted pendulum stepped interval by interval with its exact solution under a
+    constant ZMP: x' = cosh / sinh of w dt about the ZMP."""
+    from wbc.com_mpc import ZmpPreview
+
+    rng = np.random.default_rng(3)
+    planner = ZmpPreview(20, 0.05)
+    for height in (0.55, 0.7):
+        omega = np.sqrt(9.81 / height)
+        planner._matrices(omega)
+        x0, zmp = rng.normal(size=2) * 0.1, rng.normal(size=20) * 0.05
+        ch, sh = np.cosh(omega * 0.05), np.sinh(omega * 0.05)
+        c, v = x0
+        for k in range(20):
+            c, v = zmp[k] + (c - zmp[k]) * ch + v * sh / omega, (c - zmp[k]) * omega * sh + v * ch
+            assert planner._Pc[k] @ x0 + planner._Gc[k] @ zmp == pytest.approx(c, abs=1e-12)
+            assert planner._Pv[k] @ x0 + planner._Gv[k] @ zmp == pytest.approx(v, abs=1e-12)
+        assert np.allclose(np.triu(planner._Gc, 1), 0.0)  # a ZMP acts only on later states
+
+
 def test_joint_limit_bounds_brake_over_their_horizon():
     """Held for the horizon, the bound acceleration ends exactly on the limit; a joint resting
     past its stop is only held to its velocity limit, not pulled back inside."""

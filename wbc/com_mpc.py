@@ -44,6 +44,8 @@ class ZmpPreview:
         self.N, self.dt = steps, dt
         self.weights = (com_weight, zmp_weight, zmp_rate_weight, capture_weight)
         self._omega = None
+        self._layout: tuple = ()
+        self._lower, self._sense = np.zeros(0), np.zeros(0, dtype=np.intc)
 
     def _matrices(self, omega: float) -> None:
         """Per axis: c_k = Pc x0 + Gc p, c'_k = Pv x0 + Gv p (k = 1..N), x0 = (c, c')."""
@@ -53,16 +55,17 @@ class ZmpPreview:
         ch, sh = np.cosh(omega * dt), np.sinh(omega * dt)
         A = np.array([[ch, sh / omega], [omega * sh, ch]])
         B = np.array([1.0 - ch, -omega * sh])
-        Pc, Pv = np.zeros((N, 2)), np.zeros((N, 2))
-        Gc, Gv = np.zeros((N, N)), np.zeros((N, N))
         powers = [np.eye(2)]  # A^0 .. A^N
         for _ in range(N):
             powers.append(A @ powers[-1])
-        for k in range(N):  # state after interval k (k + 1 intervals)
-            Pc[k], Pv[k] = powers[k + 1][0], powers[k + 1][1]
-            for j in range(k + 1):
-                col = powers[k - j] @ B
-                Gc[k, j], Gv[k, j] = col[0], col[1]
+        # the state after interval k (k + 1 intervals): x0's part A^(k+1) x0, and p_j's
+        # A^(k-j) B p_j for j <= k (lower-triangular Toeplitz)
+        Pc = np.array([power[0] for power in powers[1:]])
+        Pv = np.array([power[1] for power in powers[1:]])
+        responses = np.array([power @ B for power in powers[:N]])  # A^m B
+        lag = np.subtract.outer(np.arange(N), np.arange(N))
+        Gc = np.where(lag >= 0, responses[np.maximum(lag, 0), 0], 0.0)
+        Gv = np.where(lag >= 0, responses[np.maximum(lag, 0), 1], 0.0)
         w_c, w_p, w_dp, w_T = self.weights
         D = np.eye(N) - np.eye(N, k=-1)
         D[0, 0] = 0.0  # no rate cost on the first ZMP (the measured state has none to compare)
@@ -100,14 +103,20 @@ class ZmpPreview:
             g[axis * N : (axis + 1) * N] = g_axis
         steps = [k for k, halfplanes in enumerate(supports) if halfplanes is not None]
         if steps:
-            normals = np.vstack([supports[k][0] for k in steps])
+            normals = np.concatenate([supports[k][0] for k in steps])
             offsets = np.concatenate([supports[k][1] for k in steps])
-            column = np.repeat(steps, [len(supports[k][1]) for k in steps])
             last_normals, last_offsets = supports[steps[-1]]
             n_rows = len(offsets)
             A = np.zeros((n_rows + len(last_offsets), 2 * N))
-            A[np.arange(n_rows), column] = normals[:, 0]  # p_k inside support k
-            A[np.arange(n_rows), N + column] = normals[:, 1]
+            # p_k inside support k: row r holds its edge's normal in the columns of p_k's x
+            # and y (the index arrays depend only on the rows per interval, which repeat)
+            layout = tuple(len(planes[1]) if planes is not None else 0 for planes in supports)
+            if layout != self._layout:
+                column = np.repeat(np.arange(N), layout)
+                self._layout, self._entries = layout, (np.arange(n_rows), column, N + column)
+            rows, x_column, y_column = self._entries
+            A[rows, x_column] = normals[:, 0]
+            A[rows, y_column] = normals[:, 1]
             # the capture point at the end inside the last support
             A[n_rows:, :N] = np.outer(last_normals[:, 0], self._xi_T)
             A[n_rows:, N:] = np.outer(last_normals[:, 1], self._xi_T)
@@ -115,12 +124,13 @@ class ZmpPreview:
             bu = np.concatenate([offsets, last_offsets - last_normals @ free])
         else:
             A, bu = np.zeros((0, 2 * N)), np.zeros(0)
-        bl = np.full(len(bu), -DAQP_INF)
-        sense = np.full(len(bu), DAQP_SOFT, dtype=np.intc)
-        x, _, flag, _ = daqp.solve(self._H, g, A, bu, bl, sense)
+        if len(bu) != len(self._lower):  # every row soft, unbounded below
+            self._lower = np.full(len(bu), -DAQP_INF)
+            self._sense = np.full(len(bu), DAQP_SOFT, dtype=np.intc)
+        x, _, flag, _ = daqp.solve(self._H, g, A, bu, self._lower, self._sense.copy())
         if flag <= 0 or not np.all(np.isfinite(x)):
             return None
-        return np.stack([x[:N], x[N:]], axis=1)
+        return x.reshape(2, N).T
 
     def com_path(self, com: np.ndarray, com_vel: np.ndarray, zmp: np.ndarray) -> np.ndarray:
         """The CoM (N, 2) at the end of each interval under a ZMP plan, from the state the
@@ -186,26 +196,31 @@ class ComPlanner:
         scheduled = (stance[starts] >= 0.5).tolist()
         stays = ((starts[:, None] < lifts) & (levels > 0.0)).tolist()
         start_list = starts.tolist()
-        plan_sources = [tuple(("now", i) for i in down)]
+        first = tuple([("now", i) for i in down])
+        steps_of = {first: [0]}  # the intervals of each distinct support, in order of appearance
+        foot_range = range(len(feet))
         for j in range(1, mpc.N):
+            stay, scheduled_j, start = stays[j], scheduled[j], start_list[j]
             sources = tuple(
-                ("now", i) if stays[j][i] else ("ref", i, start_list[j])
-                for i in range(len(feet))
-                if scheduled[j][i]
+                [("now", i) if stay[i] else ("ref", i, start) for i in foot_range if scheduled_j[i]]
             )
             # a flight phase of the reference: the robot stays on its feet
-            plan_sources.append(sources or plan_sources[0])
+            steps_of.setdefault(sources or first, []).append(j)
         supports: list = [None] * mpc.N
-        for sources in set(plan_sources):  # one hull per distinct support of the plan
+        # the 0.1 mm key of a corner set below (the robot's own feet asked once per step)
+        now_keys = [np.round(corners, 4).tobytes() for corners in now]
+        for sources, steps in steps_of.items():  # one hull per distinct support of the plan
             if not sources:
                 continue
-            steps = [j for j, s in enumerate(plan_sources) if s == sources]
             corners = [
                 now[src[1]] if src[0] == "now" else self.ref_corners[src[2], src[1]] + anchor
                 for src in sources
             ]
             # standing feet barely move between steps: reuse hulls of corners equal to 0.1 mm
-            key = np.round(np.vstack(corners), 4).tobytes()
+            key = b"".join(
+                now_keys[src[1]] if src[0] == "now" else np.round(points, 4).tobytes()
+                for src, points in zip(sources, corners, strict=True)
+            )
             if key not in self._hulls:
                 if len(self._hulls) > 512:
                     self._hulls.clear()
@@ -219,7 +234,7 @@ class ComPlanner:
                 outside = steps
             else:
                 inside = (inner_planes[0] @ com_ref[steps].T <= inner_planes[1][:, None]).all(axis=0)
-                outside = [j for j, ok in zip(steps, inside, strict=True) if not ok]
+                outside = [j for j, ok in zip(steps, inside.tolist(), strict=True) if not ok]
             if outside:
                 com_ref[outside] = support.project_many(com_ref[outside], inner)
         omega = pendulum_omega(float(dyn.com[2]) - (min(heights[i] for i in down) if down else 0.0))

@@ -19,7 +19,7 @@ LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 def state_to_pinocchio(robot: RobotModel, state: State) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo-convention state -> Pinocchio (q, v)."""
-    w, x, y, z = state.root_quat
+    w, x, y, z = state.root_quat.tolist()  # Python floats: the same arithmetic, without numpy scalars
     q = np.empty(robot.model.nq)
     q[:3] = state.root_pos
     q[3:7] = x, y, z, w
