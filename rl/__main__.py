@@ -84,6 +84,11 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="the action std's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
     )
     flags.add(
+        "--critic-lr",
+        "ppo.critic_lr",
+        help="the critic's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
+    )
+    flags.add(
         "--bc-coef",
         "teacher_config.bc_coef",
         help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "

@@ -39,6 +39,9 @@ class PPOConfig:
     # > 0: the action std's own Adam rate, outside the KL-adaptive one. After a hand-over the
     # adaptive rate sits near 1e-6 (docs/teacher.md) and holds the std where it was set
     std_lr: float = 0.0
+    # > 0: the critic's own (fixed) Adam rate, outside the KL-adaptive one, which is the actor's
+    # trust region and after a hand-over holds the critic near 1e-6 too (docs/teacher.md)
+    critic_lr: float = 0.0
     zero_action_init: bool = False  # last actor layer at zero: the first policy's mean is 0
     actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (768, 512, 128)
@@ -132,9 +135,15 @@ class PPO:
     def __init__(self, model: ActorCritic, config: PPOConfig):
         self.model, self.config = model, config
         groups: list = list(model.parameters())  # one group: the optimiser state of older runs loads
+        own = {}  # parameters with a rate of their own (group 0 keeps the KL-adaptive one)
         if config.std_lr > 0:
-            rest = [p for name, p in model.named_parameters() if name != "log_std"]
-            groups = [{"params": rest}, {"params": [model.log_std], "lr": config.std_lr}]
+            own["std"] = ([model.log_std], config.std_lr)
+        if config.critic_lr > 0:
+            own["critic"] = (list(model.critic.parameters()), config.critic_lr)
+        if own:
+            separate = {id(p) for params, _ in own.values() for p in params}
+            rest = [p for p in model.parameters() if id(p) not in separate]
+            groups = [{"params": rest}] + [{"params": params, "lr": lr} for params, lr in own.values()]
         self.optimizer = torch.optim.Adam(groups, lr=config.lr, foreach=True)
         self.lr = config.lr
 

@@ -373,6 +373,42 @@ def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
     assert moved < 1e-6
 
 
+def test_critic_learning_rate_fits_the_values_while_the_kl_rate_holds_the_actor():
+    """After a hand-over the KL-adaptive rate (~1e-6) also held the critic, so its warm-up
+    barely fitted the cloned policy's returns. With ``critic_lr`` the critic moves at its
+    own rate: one update on fixed returns must cut the value loss, the actor stay put."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    def value_loss_after_update(critic_lr: float) -> tuple[float, float, float]:
+        torch.manual_seed(0)
+        config = PPOConfig(lr=1e-6, min_lr=1e-6, max_lr=1e-6, critic_lr=critic_lr, init_std=0.3)
+        model = ActorCritic(4, 5, 2, 1, config)
+        ppo = PPO(model, config)
+        batch = sampled_batch(model)
+        batch["returns"] = batch["critic_obs"][:, :1] * 0.5 + 1.0  # a value the critic can fit
+        batch["values"] = model.value_normalized(batch["critic_obs"]).detach()
+        batch["advantages"] = torch.zeros_like(batch["returns"])
+        weights = [p.detach().clone() for p in model.actor.parameters()]
+
+        def loss() -> float:
+            with torch.no_grad():
+                return float(((model.value_normalized(batch["critic_obs"]) - batch["returns"]) ** 2).mean())
+
+        before = loss()
+        ppo.update(batch, actor=False)  # the warm-up's update: the value loss alone
+        moved = max(
+            float((p.detach() - w).abs().max())
+            for p, w in zip(model.actor.parameters(), weights, strict=True)
+        )
+        return before, loss(), moved
+
+    before, shared_rate, _ = value_loss_after_update(0.0)
+    _, own_rate, actor_moved = value_loss_after_update(1e-3)
+    assert shared_rate > 0.9 * before  # at the KL-adaptive 1e-6 the critic hardly moves
+    assert own_rate < 0.5 * before
+    assert actor_moved == 0.0  # a critic-only update leaves the actor exactly as it was
+
+
 def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path):
     """``actor_ema``: after each PPO update the average moves by (1 - decay) towards the
     actor; an evaluation rates the average beside the actor (and, with ``eval_dr``, both
