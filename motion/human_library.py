@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motion.human import HumanMotion
+from robot.config import GRAVITY
 
 FPS = 50.0
 
@@ -222,7 +223,7 @@ def jump_profile(clip: HumanClip, fps: float) -> np.ndarray | None:
         return None
     start, end = min(f[0] for f in flight), max(f[1] for f in flight)
     t = np.arange(int(round(clip.keys[-1][0] * fps)) + 1) / fps
-    lift = np.where((t > start) & (t < end), 0.5 * 9.81 * (t - start) * (end - t), 0.0)
+    lift = np.where((t > start) & (t < end), 0.5 * GRAVITY * (t - start) * (end - t), 0.0)
     return lift
 
 

@@ -29,15 +29,17 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
 
 from motion.contact import MIN_SWING_TIME, clean_stance, reference_stance
 from motion.format import RobotMotion
+from motion.optimize_report import OptimizeReport, WindowReport, summarise
 from robot import rotations, support
 from robot.casadi_model import CasadiModel, quaternion_matrix
+from robot.config import GRAVITY
 from robot.model import RobotModel, default_robot
 
 CORNERS = 4
@@ -69,40 +71,6 @@ class OptimizeConfig:
     threads: int = field(
         default_factory=lambda: os.cpu_count() or 1
     )  # for the per-frame dynamics and derivatives
-
-
-@dataclass
-class WindowReport:
-    start: int
-    stop: int
-    status: str
-    success: bool
-    iterations: int
-    seconds: float
-    retimed_swings: list = field(default_factory=list)
-    max_root_residual: float = 0.0  # [N or N m], largest of the six unactuated rows
-    peak_torque_ratio: float = 0.0
-    min_zmp_margin_mm: float = 0.0  # the forces' centre of pressure inside the stance corners (>0)
-
-
-@dataclass
-class OptimizeReport:
-    source: str
-    frames: int
-    fps: float
-    feasible: bool
-    windows: list[WindowReport]
-    distance_mm_mean: float = 0.0  # metric bodies, world frame, against the original
-    distance_mm_per_body: dict = field(default_factory=dict)
-    kept_down_flights: list = field(default_factory=list)  # [start, stop) frames, not flights
-    max_root_residual: float = 0.0
-    peak_torque_ratio: float = 0.0
-    min_zmp_margin_mm: float = 0.0
-    seconds: float = 0.0
-    failed_frames: list = field(default_factory=list)
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 class _Problem:
@@ -287,7 +255,7 @@ def _solve_window(
         force_lb[:, cols] = np.where(stance[:, i, None], np.tile([-np.inf, -np.inf, 0.0], CORNERS), 0.0)
         force_ub[:, cols] = np.where(stance[:, i, None], np.inf, 0.0)
     f0 = np.zeros((n_frames, nf))
-    share = robot.mass * 9.81 / CORNERS
+    share = robot.mass * GRAVITY / CORNERS
     for k in range(n_frames):
         standing = np.flatnonzero(stance[k])
         for i in standing:
@@ -394,41 +362,9 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         dof_pos=solved[:, 7:].copy(),
         contact_mask=stance.astype(float),
     )
-    report = _report(robot, problem, ref, out, forces, stance, windows, source)
+    report = summarise(robot, problem.feet, problem.corners, ref, out, forces, stance, windows, source)
     report.kept_down_flights = [list(run) for run in kept_down]
     # a controller may take this motion's steps as they are (wbc.schedule: no swing skipping)
     out.meta = {**ref.meta, "dynamically_feasible": report.feasible}
     report.seconds = time.perf_counter() - started
     return out, forces.reshape(n, len(problem.feet), CORNERS, 3), report
-
-
-def _report(robot, problem, ref, out, forces, stance, windows, source) -> OptimizeReport:
-    bodies = robot.config.metric_bodies
-    error = np.linalg.norm(
-        robot.body_positions(out.root_pos, out.root_quat, out.dof_pos) - robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos),
-        axis=-1,
-    )  # fmt: skip
-    pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, problem.feet)
-    for window in windows:
-        margins = []
-        for t in range(window.start + 1, window.stop - 1):
-            down = np.flatnonzero(stance[t])
-            if not len(down):
-                continue
-            corners = [support.world_corners(problem.corners[i], pos[t, i], rot[t, i]) for i in down]
-            fz = np.concatenate([forces[t, 3 * CORNERS * i + 2 : 3 * CORNERS * (i + 1) : 3] for i in down])
-            if fz.sum() <= 1e-6:
-                continue
-            cop = (np.vstack(corners)[:, :2] * fz[:, None]).sum(axis=0) / fz.sum()
-            margins.append(-support.signed_distance(cop, support.support_polygon(corners)))
-        window.min_zmp_margin_mm = 1000.0 * float(min(margins)) if margins else 0.0
-    failed = [w for w in windows if not w.success]
-    return OptimizeReport(
-        source=source, frames=out.num_frames, fps=out.fps, feasible=not failed, windows=windows,
-        distance_mm_mean=1000.0 * float(error.mean()),
-        distance_mm_per_body={b: 1000.0 * float(error[:, j].mean()) for j, b in enumerate(bodies)},
-        max_root_residual=max((w.max_root_residual for w in windows), default=0.0),
-        peak_torque_ratio=max((w.peak_torque_ratio for w in windows), default=0.0),
-        min_zmp_margin_mm=min((w.min_zmp_margin_mm for w in windows), default=0.0),
-        failed_frames=[[w.start, w.stop] for w in failed],
-    )  # fmt: skip
