@@ -38,6 +38,11 @@ ROWS = [
         "**taught by the QP, root-frame rewards, 60 min**",
         "rl:{results}/teacher_horse_stance_root60/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, root-frame rewards, 60 min, seed 3**",
+        "rl:{results}/teacher_horse_stance_root60_seed3/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
     (
