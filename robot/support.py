@@ -15,7 +15,8 @@ def convex_hull(points: np.ndarray) -> np.ndarray:
     """Counter-clockwise hull vertices of 2-D points (N, 2), without collinear vertices
     (Andrew's monotone chain: for the handful of sole corners a control step has, ~10x
     cheaper than a Qhull call). Collinear points give the two extremes; one point itself."""
-    return np.array(_hull_rows(np.asarray(points, dtype=float).tolist()))
+    pts = np.asarray(points, dtype=float)
+    return np.array(_hull_rows(pts.tolist())) if len(pts) else pts
 
 
 def _hull_rows(rows: list) -> list:
@@ -54,13 +55,15 @@ def _previous(vertices: np.ndarray) -> np.ndarray:
 
 def shrink(hull: np.ndarray, margin: float) -> np.ndarray:
     """Move every vertex towards the centroid by ``margin`` (keeps at least the centroid)."""
-    return np.array(_shrink_rows(hull.tolist(), margin))
+    return np.array(_shrink_rows(hull.tolist(), margin)) if len(hull) else hull.copy()
 
 
 def _shrink_rows(rows: list, margin: float) -> list:
     """``shrink`` on rows, in scalar arithmetic: the same operations in the same order as
     the array formula (centroid = sum / n, distances sqrt(dx^2 + dy^2)), so the same bits,
     at a fraction of the cost of numpy calls on a handful of vertices."""
+    if not rows:
+        return rows
     sx, sy = rows[0]
     for x, y in rows[1:]:
         sx += x
