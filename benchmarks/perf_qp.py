@@ -4,7 +4,6 @@ assembly (with the schedule, targets and ZMP plan) and solve, per backend; with
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -83,10 +82,9 @@ def compare_qp_trees(
     imports resolve to ``tree``), so that a shared machine's slow spells fall on both.
     Per variant: the median over rounds of each side's median step, and their ratio."""
     import json
-    import os
-    import subprocess
 
-    env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
+    from benchmarks.perf_train import run_in_tree
+
     arg = json.dumps([backends, str(Path(motion_name).resolve()) if Path(motion_name).exists() else motion_name,
                       steps, without_plan])  # fmt: skip
     ours: dict[str, list[float]] = {}
@@ -94,11 +92,7 @@ def compare_qp_trees(
     for _ in range(rounds):
         for row in measure_qp(backends, motion_name=motion_name, steps=steps, without_plan=without_plan):
             ours.setdefault(row["backend"], []).append(row["step_median_us"])
-        out = subprocess.run(
-            [sys.executable, "-c", _QP_BASELINE_SCRIPT, arg],
-            env=env, cwd=str(tree), capture_output=True, text=True, check=True,
-        )  # fmt: skip
-        for row in json.loads(out.stdout.strip().splitlines()[-1]):
+        for row in json.loads(run_in_tree(tree, _QP_BASELINE_SCRIPT, arg)):
             theirs.setdefault(row["backend"], []).append(row["step_median_us"])
     return [
         {

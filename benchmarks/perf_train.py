@@ -173,12 +173,22 @@ def measure_baseline_tree(
 ) -> float:
     """Training samples/s of the source tree ``tree`` (PBHC mode, slow_squat), in a subprocess
     whose imports resolve to that tree."""
+    return float(run_in_tree(tree, _BASELINE_SCRIPT, str(num_envs), str(steps_per_env), str(threads)))
+
+
+def run_in_tree(tree: str | Path, script: str, *args: str) -> str:
+    """The last line ``script`` prints, run in a subprocess whose imports resolve to the
+    source tree ``tree`` (e.g. a worktree of an old commit)."""
     import os
     import subprocess
 
     env = dict(os.environ, PYTHONPATH=str(Path(tree).resolve()))
     out = subprocess.run(
-        [sys.executable, "-c", _BASELINE_SCRIPT, str(num_envs), str(steps_per_env), str(threads)],
-        env=env, cwd=str(tree), capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    return float(out.stdout.strip().splitlines()[-1])
+        [sys.executable, "-c", script, *args],
+        env=env,
+        cwd=str(tree),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return out.stdout.strip().splitlines()[-1]
