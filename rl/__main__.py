@@ -118,6 +118,17 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "best.pt takes whichever scores better (0: off)",
     )
     flags.add(
+        "--rerate-top",
+        "rerate_top",
+        help="evaluations whose checkpoints are kept (top/) and re-rated at the end of the budget; "
+        "best.pt is the one that does best there (0: best.pt is the best periodic evaluation)",
+    )
+    flags.add(
+        "--rerate-seeds",
+        "rerate_seeds",
+        help="noise seeds (and as many randomised worlds) of the final re-rating, none of the bench's",
+    )
+    flags.add(
         "--adaptive-sampling",
         "adaptive_sampling",
         help="BeyondMimic's adaptive sampling: episodes start more often in the seconds of the clip where "

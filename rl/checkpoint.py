@@ -123,3 +123,4 @@ def load(runner: Runner, path: Path) -> None:
         from rl.evaluation import best_evaluation
 
         runner.best = best_evaluation(kept)  # best.pt is replaced only by a better evaluation
+    runner.evaluation.load_top()

@@ -10,13 +10,23 @@ nominal and two randomised worlds finished 0.79 and 0.59 of Horse-stance_pose on
 bench's three seeds (docs/teacher.md). With ``actor_ema`` an average of the actor's weights, moved
 after every PPO update, is evaluated beside it; best.pt takes whichever scores better
 (``evaluation_score``).
+
+With ``rerate_top`` K the K best evaluations' checkpoints are kept (``top/``) and, at the
+end of the budget, re-rated on ``rerate_seeds`` further noise seeds and as many randomised
+worlds (seeds ``RERATE_SEED + i``, again none of the bench's); best.pt becomes the one that
+scores best there, and ``rerate.csv`` lists every candidate's figures.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import csv
+import json
+import shutil
+import time
 from dataclasses import asdict
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -28,6 +38,7 @@ if TYPE_CHECKING:
     from rl.train import Runner
 
 EVAL_SEED = 1000  # the periodic evaluation's noise seed: none of the bench's seeds 0..N-1
+RERATE_SEED = 2000  # the final re-rating's seeds: none of the bench's, none of the evaluation's
 METRICS = ("elr", "E_mpbpe_mm", "E_g_mpbpe_mm", "elr_dr", "E_mpbpe_dr_mm")  # per prefix, in progress.csv
 
 
@@ -52,8 +63,6 @@ def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
     """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
     over the actor's and the weight average's (``eval_ema/``) evaluations; the run counts
     as evaluating in randomised worlds where any row has a randomised ELR."""
-    import csv
-
     rows = list(csv.DictReader(lines))
     randomised = any(row.get(f"{p}elr_dr") for row in rows for p in ("eval/", "eval_ema/"))
     best = None
@@ -66,11 +75,14 @@ def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
 
 
 class Evaluation:
-    """The runner's evaluations, its weight average and its best.pt."""
+    """The runner's evaluations, its weight average, its top evaluations and its best.pt."""
 
     def __init__(self, runner: Runner):
         self.runner = runner
         self._nominal_world = None
+        self.rollout_seconds: list[float] = []  # wall time of each evaluation rollout
+        # the kept candidates, best first: {"score", "iteration", "source", "file", "row"}
+        self.top: list[dict] = []
 
     @property
     def randomised(self) -> bool:
@@ -86,23 +98,34 @@ class Evaluation:
         nominal world: mean ELR and the bench's position errors; with ``randomised``, and
         only where every nominal rollout finished the clip, the mean ELR and E_mpbpe in as
         many randomised worlds (fresh ones, so every evaluation meets the same torque noise)."""
-        from motion.metrics import tracking_metrics
         from rl.policy import PolicyController
+
+        runner = self.runner
+        controller = PolicyController.from_model(
+            runner.model, asdict(runner.config), checkpoint.base_qp_record(runner)
+        )
+        seeds = range(EVAL_SEED, EVAL_SEED + max(runner.config.eval_seeds, 1))
+        row = self.measure(controller, seeds, prefix, randomised_always=False)
+        runner.model.train()
+        return row
+
+    def measure(self, controller, seeds: range, prefix: str, randomised_always: bool) -> dict[str, float]:
+        """``controller`` from every noise seed in the nominal world and, with ``randomised``
+        (where every nominal rollout finished, or always), in the world the bench draws for
+        that seed: mean ELR and errors as ``{prefix}`` columns."""
+        from motion.metrics import tracking_metrics
         from sim.randomization import DomainRandomization
         from sim.rollout import rollout
         from sim.world import World
 
-        runner = self.runner
-        motion = runner.motion
-        seeds = range(EVAL_SEED, EVAL_SEED + max(runner.config.eval_seeds, 1))
+        motion = self.runner.motion
         if self._nominal_world is None:
             self._nominal_world = World()
-        controller = PolicyController.from_model(
-            runner.model, asdict(runner.config), checkpoint.base_qp_record(runner)
-        )
 
         def track(seed: int, world: World) -> tuple[float, dict]:
+            start = time.perf_counter()
             traj = rollout(controller, motion, seed=seed, world=world, init_dof_noise=0.02)
+            self.rollout_seconds.append(time.perf_counter() - start)
             return traj.elr, tracking_metrics(traj.achieved, traj.reference).as_dict()
 
         nominal = [track(seed, self._nominal_world) for seed in seeds]
@@ -113,7 +136,7 @@ class Evaluation:
                 for k in ("E_mpbpe_mm", "E_g_mpbpe_mm")
             },
         }
-        if self.randomised and row[f"{prefix}elr"] == 1.0:
+        if self.randomised and (randomised_always or row[f"{prefix}elr"] == 1.0):
             randomised = []
             for seed in seeds:
                 rng = np.random.default_rng(10_000 + seed)  # as benchmarks.bench draws a seed's world
@@ -121,7 +144,6 @@ class Evaluation:
                 randomised.append(track(seed, world))
             row[f"{prefix}elr_dr"] = float(np.mean([elr for elr, _ in randomised]))
             row[f"{prefix}E_mpbpe_dr_mm"] = float(np.mean([m["E_mpbpe_mm"] for _, m in randomised]))
-        runner.model.train()
         return row
 
     @contextlib.contextmanager
@@ -162,6 +184,7 @@ class Evaluation:
                 row.update(self.evaluate("eval_ema/"))
             candidates.append(("ema", evaluation_score(row, "eval_ema/", self.randomised), runner.ema_actor))
         source, score, actor = max(candidates, key=lambda c: c[1])
+        self.keep(score, source, actor, row)
         if runner.best is None or score > runner.best:
             runner.best = score
             row["best"] = source
@@ -170,3 +193,83 @@ class Evaluation:
             else:
                 with self.actor_weights(actor):
                     checkpoint.save(runner, runner.out / "best.pt")
+
+    # ------------------------------------------------------------------ the final re-rating
+    @property
+    def top_folder(self) -> Path:
+        return self.runner.out / "top"
+
+    def keep(self, score: tuple, source: str, actor: torch.nn.Module | None, row: dict) -> None:
+        """An evaluation's checkpoint into ``top/`` where it is among the ``rerate_top`` best
+        so far (ties: the earlier stays ahead); the one it pushes out is deleted."""
+        runner, k = self.runner, self.runner.config.rerate_top
+        if k <= 0 or (len(self.top) >= k and score <= tuple(self.top[-1]["score"])):
+            return
+        self.top_folder.mkdir(exist_ok=True)
+        name = f"iteration_{runner.iteration:06d}.pt"
+        with self.actor_weights(actor) if actor is not None else contextlib.nullcontext():
+            checkpoint.save(runner, self.top_folder / name)
+        prefix = "eval/" if source == "actor" else "eval_ema/"
+        figures = {k: row.get(f"{prefix}{k}", "") for k in METRICS}
+        entry = {
+            "score": list(score),
+            "iteration": runner.iteration,
+            "source": source,
+            "file": name,
+            **figures,
+        }
+        self.top.append(entry)
+        self.top.sort(key=lambda e: tuple(e["score"]), reverse=True)  # stable: ties keep their order
+        for dropped in self.top[k:]:
+            (self.top_folder / dropped["file"]).unlink(missing_ok=True)
+        self.top = self.top[:k]
+        (self.top_folder / "index.json").write_text(json.dumps(self.top, indent=1))
+
+    def load_top(self) -> None:
+        """A resumed run's kept candidates (those up to the checkpoint's iteration)."""
+        index = self.top_folder / "index.json"
+        if not index.exists():
+            return
+        entries = json.loads(index.read_text())
+        self.top = [
+            e
+            for e in entries
+            if e["iteration"] <= self.runner.iteration and (self.top_folder / e["file"]).exists()
+        ]
+
+    def rerate_reserve(self) -> float:
+        """Seconds to keep free at the end of a ``--minutes`` budget for the re-rating: its
+        rollouts at the 90th percentile of the evaluation rollouts' wall time so far (the
+        finished rollouts are the long ones)."""
+        c = self.runner.config
+        if c.rerate_top <= 0 or not c.eval_every or not self.rollout_seconds:
+            return 0.0
+        per_candidate = max(c.rerate_seeds, 1) * (2 if self.randomised else 1)
+        return c.rerate_top * per_candidate * float(np.percentile(self.rollout_seconds, 90))
+
+    def rerate(self) -> dict | None:
+        """Every kept candidate from ``rerate_seeds`` fresh noise seeds, in the nominal and
+        (with ``randomised``) always also the randomised worlds; best.pt becomes the one with
+        the best ``evaluation_score`` there (ties: the periodic order), ``rerate.csv`` lists
+        them all. None where nothing was kept."""
+        from rl.policy import PolicyController
+
+        runner = self.runner
+        if not self.top:
+            return None
+        seeds = range(RERATE_SEED, RERATE_SEED + max(runner.config.rerate_seeds, 1))
+        rated = []
+        for entry in self.top:
+            controller = PolicyController(self.top_folder / entry["file"])
+            row = self.measure(controller, seeds, "rerate/", randomised_always=True)
+            rated.append((evaluation_score(row, "rerate/", self.randomised), entry, row))
+        _, chosen, _ = max(rated, key=lambda r: r[0])
+        shutil.copyfile(self.top_folder / chosen["file"], runner.out / "best.pt")
+        columns = ["iteration", "source", *(f"eval/{k}" for k in METRICS), *(f"rerate/{k}" for k in METRICS)]
+        with (runner.out / "rerate.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=[*columns, "chosen"], extrasaction="ignore")
+            writer.writeheader()
+            for _, entry, row in rated:
+                periodic = {f"eval/{k}": entry[k] for k in METRICS}
+                writer.writerow({**entry, **periodic, **row, "chosen": "yes" if entry is chosen else ""})
+        return chosen

@@ -55,6 +55,10 @@ class TrainConfig:
     # per-PPO-iteration decay of an average of the actor's weights, evaluated beside the actor
     # (eval_ema/* columns; best.pt takes whichever scores better); 0: off
     actor_ema: float = 0.0
+    # the best evaluations kept (top/) and re-rated at the end of the budget on rerate_seeds
+    # fresh seeds and as many randomised worlds; best.pt is the one that does best there (0: off)
+    rerate_top: int = 5
+    rerate_seeds: int = 10
     # BeyondMimic's adaptive sampling of episode starts (rl.sampling); off: PBHC's uniform RSI
     adaptive_sampling: bool = False
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
@@ -316,7 +320,7 @@ class Runner:
         while True:
             if c.max_steps is not None and self.total_steps >= c.max_steps:
                 break
-            if deadline is not None and time.perf_counter() >= deadline:
+            if deadline is not None and time.perf_counter() >= deadline - self.evaluation.rerate_reserve():
                 break
             t0 = time.perf_counter()
             self.timing = dict.fromkeys(TIMING_PARTS, 0.0)
@@ -386,4 +390,11 @@ class Runner:
         bar.close()
         log.close()
         board.close()
-        return self.save()
+        path = self.save()
+        chosen = self.evaluation.rerate()
+        if chosen is not None and progress:
+            print(
+                f"best.pt: iteration {chosen['iteration']} ({chosen['source']}), the best of "
+                f"{len(self.evaluation.top)} kept evaluations re-rated ({self.out / 'rerate.csv'})"
+            )
+        return path
