@@ -477,6 +477,65 @@ def test_an_evaluation_goes_to_randomised_worlds_only_when_every_nominal_rollout
     assert Runner(replace(config, eval_dr=None), tmp_path / "b").evaluation.randomised is False
 
 
+def test_best_pt_is_the_kept_evaluation_that_does_best_when_re_rated(tmp_path, monkeypatch):
+    """``rerate_top``: the K best periodic evaluations' checkpoints stay in top/ (one pushed
+    out is deleted); at the end every kept one is rated again on fresh seeds, always in the
+    randomised worlds too, and best.pt becomes the one that holds best there, not the one
+    that was luckiest in its own evaluation. A resumed run keeps the candidates up to its
+    checkpoint. The rollouts are replaced by designed figures; each checkpoint is told
+    apart by a marker in its action std."""
+    import dataclasses
+
+    from rl.evaluation import Evaluation
+    from rl.train import Runner, TrainConfig
+
+    def row(prefix, elr, error, elr_dr):
+        figures = {f"{prefix}elr": elr, f"{prefix}E_mpbpe_mm": error, f"{prefix}E_g_mpbpe_mm": 2 * error}
+        return figures | ({f"{prefix}elr_dr": elr_dr, f"{prefix}E_mpbpe_dr_mm": error} if elr_dr else {})
+
+    periodic = {1: (1.0, 30.0, 1.0), 2: (1.0, 25.0, 1.0), 3: (0.6, 40.0, None), 4: (1.0, 20.0, 1.0)}
+    rerated = {2: (1.0, 26.0, 1.0), 4: (1.0, 21.0, 0.8)}  # the 20 mm evaluation was lucky
+
+    def measure(self, controller, seeds, prefix, randomised_always):
+        marker = round(float(controller.model.log_std.detach()[0]))
+        assert randomised_always == (prefix == "rerate/") and len(seeds) == (3 if randomised_always else 1)
+        return row(prefix, *(rerated if randomised_always else periodic)[marker])
+
+    monkeypatch.setattr(Evaluation, "measure", measure)
+    out = tmp_path / "run"
+    config = TrainConfig(motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=2, rerate_seeds=3)
+    runner = Runner(config, out)
+
+    def best_marker(path):
+        return round(float(torch.load(path, weights_only=True)["model"]["log_std"][0]))
+
+    for iteration in periodic:
+        runner.iteration = iteration
+        with torch.no_grad():
+            runner.model.log_std.fill_(float(iteration))
+        runner.evaluation.evaluate_and_select({})
+        if iteration == 2:
+            runner.save()
+    assert sorted(p.name for p in (out / "top").glob("*.pt")) == [
+        "iteration_000002.pt",
+        "iteration_000004.pt",
+    ]
+    assert best_marker(out / "best.pt") == 4  # the periodic choice
+    assert runner.evaluation.rerate()["iteration"] == 2
+    assert best_marker(out / "best.pt") == 2
+    rows = list(csv.DictReader((out / "rerate.csv").open()))
+    assert [(r["iteration"], r["chosen"]) for r in rows] == [("4", ""), ("2", "yes")]
+    assert float(rows[0]["eval/E_mpbpe_mm"]) == 20.0 and float(rows[0]["rerate/elr_dr"]) == 0.8
+    resumed = Runner(config, out)
+    resumed.load(out / "model.pt")  # saved at iteration 2: the iteration-4 candidate came later
+    assert [e["iteration"] for e in resumed.evaluation.top] == [2]
+    off = Runner(dataclasses.replace(config, rerate_top=0), tmp_path / "off")
+    with torch.no_grad():
+        off.model.log_std.fill_(1.0)
+    off.evaluation.evaluate_and_select({})
+    assert not (tmp_path / "off" / "top").exists() and off.evaluation.rerate() is None
+
+
 def copy_state(module: torch.nn.Module) -> dict:
     return {k: v.detach().clone() for k, v in module.state_dict().items()}
 

@@ -160,7 +160,7 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     out = tmp_path / "teacher"
     config = TrainConfig(
         motion="slow_squat", num_envs=4, steps_per_env=24, max_steps=96 * 12, save_every=100,
-        teacher="qp", actor_obs="reference", eval_every=10, workers=2,
+        teacher="qp", actor_obs="reference", eval_every=10, workers=2, rerate_seeds=2,
         teacher_config=TeacherConfig(
             max_samples=96 * 9, mix_samples=96 * 6, critic_warmup=1, grad_steps=30, batch_size=128,
             anchor_coef=0.1,
@@ -179,6 +179,9 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     shares = [float(r["teacher_share"]) for r in rows[:9]]
     assert shares[0] > 0.8 and shares[-1] == 0.0
     assert rows[9]["eval/elr"] != ""  # the periodic evaluation ran
+    rerated = list(csv.DictReader((out / "rerate.csv").open()))  # and its checkpoint was re-rated
+    assert [r["iteration"] for r in rerated] == ["10"] and rerated[0]["chosen"] == "yes"
+    assert (out / "best.pt").read_bytes() == (out / "top" / "iteration_000010.pt").read_bytes()
     assert all(float(r["anchor_loss"]) > 0 for r in rows[10:])  # PPO anchored to DAgger's aggregate
     assert float(runner.model.log_std.detach().exp()[0]) == pytest.approx(
         config.teacher_config.ppo_std, rel=0.2
