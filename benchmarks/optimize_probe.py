@@ -13,6 +13,7 @@ import sys
 import time
 
 from motion import optimize as opt
+from motion.contact import swing_clearance
 from motion.io import load_motion
 from robot.model import default_robot
 
@@ -28,7 +29,8 @@ def probe(motion: str, frames: int, expand: bool) -> dict:
     t0 = time.process_time()
     solver, _ = problem.solver(frames)
     t1 = time.process_time()
-    _, _, info = opt._solve_window(problem, ref_q, ref_bodies, stance, None, ref_q)
+    clearance = swing_clearance(stance, config.swing_clearance)
+    _, _, info = opt._solve_window(problem, ref_q, ref_bodies, stance, None, ref_q, clearance)
     t2 = time.process_time()
     stats = solver.stats()
     return {

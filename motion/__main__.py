@@ -271,6 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
     flags.add("--body-weight", "body_weight", help="cost of the metric bodies' squared position error")
     flags.add("--mu", "mu", help="friction coefficient the plan may use")
     flags.add("--sole-margin", "sole_margin", help="corners moved inwards from the foot box [m]")
+    flags.add(
+        "--swing-clearance",
+        "swing_clearance",
+        help="a swinging sole's least height at mid-swing, a half sine over the swing [m] (0: the floor)",
+    )
     flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
     flags.add("--threads", "threads", help="threads for the per-frame dynamics")

@@ -87,6 +87,18 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
+def swing_clearance(stance: np.ndarray, peak: float) -> np.ndarray:
+    """The sole height a schedule asks of each swinging foot, (T, feet) [m]: over every run
+    of frames a foot is off the floor, a half sine rising to ``peak`` at its middle and
+    ending one frame before its lift-off and after its touch-down (0 where the foot stands)."""
+    clearance = np.zeros(stance.shape)
+    for foot in range(stance.shape[1]):
+        for a, b in _runs(~stance[:, foot].astype(bool)):
+            k = np.arange(a, b)
+            clearance[a:b, foot] = peak * np.sin(np.pi * (k - a + 1) / (b - a + 1))
+    return clearance
+
+
 def flight_acceleration(com_z: np.ndarray, start: int, stop: int, fps: float) -> float:
     """Vertical acceleration [m/s^2] of the best parabola through the CoM heights of frames
     ``start - 1 .. stop`` (the flight and one frame either side): -g in a real flight."""

@@ -14,7 +14,9 @@ reference and continuing from the previous window's last two frames:
   unactuated (``robot.casadi_model``: Pinocchio's model, armature included), joint
   torques within ``torque_margin`` of the effort limits, friction pyramids and unilateral
   normal forces, joint position and velocity limits; a standing foot flat on the floor
-  and still (one planar pose per stance interval), a swinging sole above the floor;
+  and still (one planar pose per stance interval), a swinging sole above the floor by a
+  half-sine clearance profile (``swing_clearance``: a controller's swing foot, tracked
+  with a few centimetres of error, otherwise scuffs the floor and lands off its footprint);
 * cost: the 24 metric bodies' world positions against the reference (what E_g-mpbpe and
   E_mpbpe measure), the joint angles' distance to the reference, accelerations and forces.
 
@@ -34,7 +36,7 @@ from dataclasses import dataclass, field, replace
 import casadi as ca
 import numpy as np
 
-from motion.contact import MIN_SWING_TIME, clean_stance, reference_stance
+from motion.contact import MIN_SWING_TIME, clean_stance, reference_stance, swing_clearance
 from motion.format import RobotMotion
 from motion.optimize_report import OptimizeReport, WindowReport, summarise
 from robot import rotations, support
@@ -54,8 +56,9 @@ class OptimizeConfig:
     joint_weight: float = 1e-3  # on the squared joint-angle distance to the reference [1/rad^2]
     acceleration_weight: float = 1e-6  # on squared joint and root accelerations
     force_weight: float = 1e-8  # on squared corner forces [1/N^2]
-    mu: float = 0.7  # friction the plan may use (the floor has 1.0)
+    mu: float = 0.7  # friction cone the plan may use (the floor has 1.0), as its inscribed pyramid
     sole_margin: float = 0.01  # corners moved inwards from the foot box [m]
+    swing_clearance: float = 0.05  # [m] a swinging sole's least height at mid-swing (0: the floor)
     torque_margin: float = 0.95  # joint torques within this share of the effort limits
     stance_max_speed: float = 0.5  # the QP's stance test: reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and its sole lower than this [m]
@@ -131,7 +134,9 @@ class _Problem:
         cost = config.body_weight * ca.sumsqr(bodies - ref_bodies)
         cost += config.joint_weight * ca.sumsqr(Q[7:, :] - ref_joints)
         cost += config.force_weight * ca.sumsqr(F) + config.acceleration_weight * ca.sumsqr(acc)
-        mu = config.mu
+        # the pyramid inscribed in the cone: |f_t| <= mu f_z in every direction, not mu sqrt(2)
+        # on the diagonals (where a plan at the pyramid's corners asks more than the QP's)
+        mu = config.mu / np.sqrt(2.0)
         friction = ca.vertcat(F[0::3, :] - mu * F[2::3, :], -F[0::3, :] - mu * F[2::3, :],
                               F[1::3, :] - mu * F[2::3, :], -F[1::3, :] - mu * F[2::3, :])  # fmt: skip
         moved = feet[0:2, n_feet:] - feet[0:2, :-n_feet]  # each foot's origin from one frame to the next
@@ -209,6 +214,15 @@ def reference_schedule(
     )  # fmt: skip
 
 
+def window_clearance(stance: np.ndarray, window_stance: np.ndarray, start: int, peak: float) -> np.ndarray:
+    """``swing_clearance`` of a window's schedule, each swing's profile taken over the whole
+    clip (the clip's ``stance`` with the window's frames replaced), so a swing the window
+    cuts keeps the heights it has in the neighbouring windows."""
+    context = stance.copy()
+    context[start : start + len(window_stance)] = window_stance
+    return swing_clearance(context, peak)[start : start + len(window_stance)]
+
+
 def _solve_window(
     problem: _Problem,
     ref_q: np.ndarray,
@@ -216,9 +230,11 @@ def _solve_window(
     stance: np.ndarray,
     fixed: np.ndarray | None,
     guess: np.ndarray,
+    clearance: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """One window: ``ref_q`` (K, nq), ``ref_bodies`` (K, 24, 3), ``stance`` (K, feet);
-    ``fixed`` (2, nq): the first two frames, held (None in the first window). Every
+    ``fixed`` (2, nq): the first two frames, held (None in the first window); ``clearance``
+    (K, feet): the least sole height of a swinging foot [m]. Every
     per-frame term is a casadi map over the frames, and the schedule lives in the bounds:
     the derivatives are built once per window shape, not once per frame."""
     config, robot = problem.config, problem.robot
@@ -238,7 +254,7 @@ def _solve_window(
         (np.full(4 * (nf // 3) * n_frames, -np.inf), np.zeros(4 * (nf // 3) * n_frames)),
         (np.where(down, 0.0, -np.inf), np.where(down, 0.0, np.inf)),
         (np.tile(np.where(down, 0.0, -np.inf), (2, 1)), np.tile(np.where(down, 0.0, np.inf), (2, 1))),
-        (np.tile(np.where(down, -np.inf, 0.0), (4, 1)), np.full((4, down.size), np.inf)),
+        (np.tile(np.where(down, -np.inf, clearance.reshape(-1)), (4, 1)), np.full((4, down.size), np.inf)),
         (np.tile(np.where(both, 0.0, -np.inf), (2, 1)), np.tile(np.where(both, 0.0, np.inf), (2, 1))),
         (np.where(both, 0.0, -np.inf), np.where(both, 0.0, np.inf)),
     ]  # fmt: skip
@@ -322,8 +338,9 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         fixed = solved[start : start + 2] if start > 0 else None
         clock = time.perf_counter()
         q, f, info = _solve_window(
-            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, solved[start:stop]
-        )
+            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, solved[start:stop],
+            window_clearance(stance, window_stance, start, config.swing_clearance),
+        )  # fmt: skip
         retimed: list = []
         if not info["success"]:  # hold down the swings the reference itself cannot balance
             outside = check_feasibility(ref.slice(start, stop), robot).zmp_outside_m
@@ -338,6 +355,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                     window_stance,
                     fixed,
                     solved[start:stop],
+                    window_clearance(stance, window_stance, start, config.swing_clearance),
                 )
         commit = stop if stop == n else min(start + step, n)
         solved[start:stop], forces[start:stop] = q, f

@@ -56,7 +56,7 @@ def test_a_feasible_clip_comes_back_itself_and_obeys_mujocos_dynamics(squat, rob
     assert np.abs(short[:, 2]).max() == pytest.approx(0.1 * weight, rel=0.05)
     assert (forces[..., 2] >= -1e-6).all()
     tangential = np.linalg.norm(forces[..., :2], axis=-1)
-    assert (tangential <= CONFIG.mu * forces[..., 2] * np.sqrt(2) + 1e-6).all()
+    assert (tangential <= CONFIG.mu * forces[..., 2] + 1e-6).all()  # inside the cone, not the pyramid
 
 
 def test_a_floating_sliding_stance_comes_back_on_the_floor_and_still(squat, robot):
@@ -92,3 +92,24 @@ def test_a_sway_whose_zmp_leaves_the_feet_comes_back_with_it_inside(squat, robot
     assert report.feasible
     after = check_feasibility(out, robot).zmp_outside_m
     assert np.nanmax(after[2:-2]) < 0.005
+
+
+def test_a_swing_is_asked_to_clear_the_floor_by_a_half_sine_whatever_window_cuts_it():
+    """``swing_clearance``: zero where a foot stands, a half sine over each swing peaking at
+    its middle (a 9-frame swing: the peak at its 5th frame), both ends one frame short of
+    the floor's zero; a window that cuts the swing asks the same heights of its frames as
+    the whole clip does."""
+    from motion.contact import swing_clearance
+    from motion.optimize import window_clearance
+
+    stance = np.ones((30, 2), bool)
+    stance[10:19, 1] = False  # the right foot swings for 9 frames
+    stance[25:27, 0] = False  # the left for 2
+    lift = swing_clearance(stance, 0.05)
+    assert (lift[stance] == 0).all() and (lift[~stance] > 0).all()
+    assert lift[14, 1] == pytest.approx(0.05) and lift[10, 1] == pytest.approx(lift[18, 1])
+    assert lift[10, 1] == pytest.approx(0.05 * np.sin(np.pi / 10))
+    window = stance[5:15].copy()
+    np.testing.assert_allclose(window_clearance(stance, window, 5, 0.05), lift[5:15])
+    window[:, 1] = True  # the window holds that swing down: nothing asked of it there
+    assert (window_clearance(stance, window, 5, 0.05)[:, 1] == 0).all()
