@@ -239,13 +239,13 @@ class Evaluation:
 
     def rerate_reserve(self) -> float:
         """Seconds to keep free at the end of a ``--minutes`` budget for the re-rating: its
-        rollouts at the 90th percentile of the evaluation rollouts' wall time so far (the
-        finished rollouts are the long ones)."""
+        rollouts at the longest evaluation rollout's wall time so far (the candidates finish
+        the clip; most evaluation rollouts fall early)."""
         c = self.runner.config
         if c.rerate_top <= 0 or not c.eval_every or not self.rollout_seconds:
             return 0.0
         per_candidate = max(c.rerate_seeds, 1) * (2 if self.randomised else 1)
-        return c.rerate_top * per_candidate * float(np.percentile(self.rollout_seconds, 90))
+        return c.rerate_top * per_candidate * max(self.rollout_seconds)
 
     def rerate(self) -> dict | None:
         """Every kept candidate from ``rerate_seeds`` fresh noise seeds, in the nominal and
