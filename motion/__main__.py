@@ -276,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
         "swing_clearance",
         help="a swinging sole's least height at mid-swing, a half sine over the swing [m] (0: the floor)",
     )
+    flags.add("--joint-margin", "joint_margin", help="joint angles kept this far inside their limits [rad]")
     flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
     flags.add("--threads", "threads", help="threads for the per-frame dynamics")

@@ -60,6 +60,10 @@ class OptimizeConfig:
     sole_margin: float = 0.01  # corners moved inwards from the foot box [m]
     swing_clearance: float = 0.05  # [m] a swinging sole's least height at mid-swing (0: the floor)
     torque_margin: float = 0.95  # joint torques within this share of the effort limits
+    # [rad] joint angles kept this far inside their limits (at most a quarter of the range): a
+    # plan that turns a joint round on its stop within one frame asks a controller, which
+    # brakes before a limit, for what it cannot do (0: the limits themselves)
+    joint_margin: float = 0.0
     stance_max_speed: float = 0.5  # the QP's stance test: reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and its sole lower than this [m]
     # frames with no foot standing whose CoM does not fall freely are not a flight: the feet
@@ -260,8 +264,9 @@ def _solve_window(
     ]  # fmt: skip
     lbg = np.concatenate([np.reshape(lb, -1, order="F") for lb, _ in bounds])
     ubg = np.concatenate([np.reshape(ub, -1, order="F") for _, ub in bounds])
-    lbq = np.tile(np.concatenate([np.full(7, -np.inf), cfg.dof_lower]), (n_frames, 1))
-    ubq = np.tile(np.concatenate([np.full(7, np.inf), cfg.dof_upper]), (n_frames, 1))
+    margin = np.minimum(config.joint_margin, 0.25 * (cfg.dof_upper - cfg.dof_lower))
+    lbq = np.tile(np.concatenate([np.full(7, -np.inf), cfg.dof_lower + margin]), (n_frames, 1))
+    ubq = np.tile(np.concatenate([np.full(7, np.inf), cfg.dof_upper - margin]), (n_frames, 1))
     if fixed is not None:
         lbq[:2], ubq[:2] = fixed, fixed
     force_lb = np.zeros((n_frames, nf))

@@ -113,3 +113,21 @@ def test_a_swing_is_asked_to_clear_the_floor_by_a_half_sine_whatever_window_cuts
     np.testing.assert_allclose(window_clearance(stance, window, 5, 0.05), lift[5:15])
     window[:, 1] = True  # the window holds that swing down: nothing asked of it there
     assert (window_clearance(stance, window, 5, 0.05)[:, 1] == 0).all()
+
+
+def test_a_joint_the_reference_holds_at_its_stop_is_kept_off_it_by_the_joint_margin(squat, robot):
+    """The squat with the left elbow 5 mrad inside its upper limit: with no margin the
+    optimum follows the reference there (the joint cost); with ``joint_margin`` 0.1 rad it
+    keeps the elbow 0.1 rad inside, and everything else where it was."""
+    elbow = robot.config.joint_names.index("left_elbow_joint")
+    upper = robot.config.dof_upper[elbow]
+    dof = squat.dof_pos.copy()
+    dof[:, elbow] = upper - 0.005
+    at_stop = replace(squat, dof_pos=dof)
+    free, _, _ = optimize(at_stop, UNEXPANDED)
+    kept, _, report = optimize(at_stop, replace(UNEXPANDED, joint_margin=0.1))
+    assert report.feasible
+    assert free.dof_pos[:, elbow].max() > upper - 0.02
+    assert kept.dof_pos[:, elbow].max() <= upper - 0.1 + 1e-6
+    others = np.delete(np.arange(robot.config.num_dof), elbow)
+    assert np.abs(kept.dof_pos[:, others] - free.dof_pos[:, others]).max() < 0.05
