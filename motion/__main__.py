@@ -270,6 +270,11 @@ def build_parser() -> argparse.ArgumentParser:
     flags.add("--overlap", "overlap", help="seconds of each window that the next solves again")
     flags.add("--body-weight", "body_weight", help="cost of the metric bodies' squared position error")
     flags.add("--mu", "mu", help="friction coefficient the plan may use")
+    flags.add(
+        "--acceleration-weight",
+        "acceleration_weight",
+        help="cost of the squared joint and root accelerations",
+    )
     flags.add("--sole-margin", "sole_margin", help="corners moved inwards from the foot box [m]")
     flags.add(
         "--swing-clearance",
@@ -277,6 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="a swinging sole's least height at mid-swing, a half sine over the swing [m] (0: the floor)",
     )
     flags.add("--joint-margin", "joint_margin", help="joint angles kept this far inside their limits [rad]")
+    flags.add(
+        "--braking-horizon",
+        "braking_horizon",
+        help="each joint can stop before its limits within this horizon, as the QP brakes [s] (0: off)",
+    )
     flags.add("--torque-margin", "torque_margin", help="joint torques within this share of the effort limits")
     flags.add("--max-iter", "max_iter", help="IPOPT iterations per window")
     flags.add("--threads", "threads", help="threads for the per-frame dynamics")

@@ -64,6 +64,10 @@ class OptimizeConfig:
     # plan that turns a joint round on its stop within one frame asks a controller, which
     # brakes before a limit, for what it cannot do (0: the limits themselves)
     joint_margin: float = 0.0
+    # [s] each joint's position, velocity and acceleration at a frame keep it inside its
+    # limits over this horizon (q + v T + a T^2 / 2), the QP's own braking rule (its
+    # ``limit_horizon``), so the plan approaches a stop no faster than the QP will (0: off)
+    braking_horizon: float = 0.0
     stance_max_speed: float = 0.5  # the QP's stance test: reference foot slower than this [m/s] ...
     stance_max_height: float = 0.05  # ... and its sole lower than this [m]
     # frames with no foot standing whose CoM does not fall freely are not a flight: the feet
@@ -149,6 +153,11 @@ class _Problem:
             tau[:6, :], tau[6:, :], vel[6:, :], ca.sum1(Q[3:7, :] ** 2), friction,
             feet[2, :] - self.sole_depth, feet[3:5, :], feet[7:11, :], moved, turned,
         ]  # fmt: skip
+        if (
+            config.braking_horizon > 0
+        ):  # the QP's joint-limit rule (wbc.constraints.joint_acceleration_bounds)
+            T = config.braking_horizon
+            constraints.append(Q[7:, 1:-1] + vel[6:, :] * T + acc[6:, :] * (T**2 / 2))
         g = ca.vertcat(*[ca.vec(expr) for expr in constraints])
         x = ca.vertcat(ca.vec(Q), ca.vec(F))
         p = ca.vertcat(ca.vec(ref_bodies), ca.vec(ref_joints))
@@ -262,6 +271,8 @@ def _solve_window(
         (np.tile(np.where(both, 0.0, -np.inf), (2, 1)), np.tile(np.where(both, 0.0, np.inf), (2, 1))),
         (np.where(both, 0.0, -np.inf), np.where(both, 0.0, np.inf)),
     ]  # fmt: skip
+    if config.braking_horizon > 0:
+        bounds.append((np.tile(cfg.dof_lower[:, None], inner), np.tile(cfg.dof_upper[:, None], inner)))
     lbg = np.concatenate([np.reshape(lb, -1, order="F") for lb, _ in bounds])
     ubg = np.concatenate([np.reshape(ub, -1, order="F") for _, ub in bounds])
     margin = np.minimum(config.joint_margin, 0.25 * (cfg.dof_upper - cfg.dof_lower))

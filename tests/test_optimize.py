@@ -131,3 +131,29 @@ def test_a_joint_the_reference_holds_at_its_stop_is_kept_off_it_by_the_joint_mar
     assert kept.dof_pos[:, elbow].max() <= upper - 0.1 + 1e-6
     others = np.delete(np.arange(robot.config.num_dof), elbow)
     assert np.abs(kept.dof_pos[:, others] - free.dof_pos[:, others]).max() < 0.05
+
+
+def test_a_plan_with_a_braking_horizon_approaches_a_stop_no_faster_than_the_qp_brakes(squat, robot):
+    """The squat's left elbow swung to 5 mrad inside its upper limit within two frames and
+    held there. Without a braking horizon the optimum follows it and turns round on the stop
+    (``q + v T + a T^2 / 2`` past the limit for T = 0.1 s at some frame: the QP's own bound
+    would have withheld that acceleration); with ``braking_horizon`` 0.1 it never is."""
+    elbow = robot.config.joint_names.index("left_elbow_joint")
+    upper = robot.config.dof_upper[elbow]
+    dof = squat.dof_pos.copy()
+    dof[:, elbow] = upper - 0.15
+    dof[9:, elbow] = upper - 0.005
+    dof[8, elbow] = upper - 0.08
+    swung = replace(squat, dof_pos=dof)
+
+    def reach(motion):
+        q, T = motion.dof_pos[:, elbow], 0.1
+        v = (q[2:] - q[:-2]) / (2 * motion.dt)
+        a = (q[2:] - 2 * q[1:-1] + q[:-2]) / motion.dt**2
+        return (q[1:-1] + v * T + a * T**2 / 2).max()
+
+    free, _, _ = optimize(swung, UNEXPANDED)
+    braked, _, report = optimize(swung, replace(UNEXPANDED, braking_horizon=0.1))
+    assert report.feasible
+    assert reach(free) > upper + 0.01
+    assert reach(braked) <= upper + 1e-6
