@@ -43,6 +43,11 @@ ROWS = [
         "**taught by the QP, root-frame rewards, 60 min, seed 3**",
         "rl:{results}/teacher_horse_stance_root60_seed3/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, root-frame rewards, 60 min, 16 worlds a batch**",
+        "rl:{results}/teacher_horse_stance_envs16_seed5/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     ("Hooks_punch", "`teacher`", "teacher"),
     (
