@@ -153,9 +153,8 @@ class _Problem:
             tau[:6, :], tau[6:, :], vel[6:, :], ca.sum1(Q[3:7, :] ** 2), friction,
             feet[2, :] - self.sole_depth, feet[3:5, :], feet[7:11, :], moved, turned,
         ]  # fmt: skip
-        if (
-            config.braking_horizon > 0
-        ):  # the QP's joint-limit rule (wbc.constraints.joint_acceleration_bounds)
+        # the QP's joint-limit rule (wbc.constraints.joint_acceleration_bounds)
+        if config.braking_horizon > 0:
             T = config.braking_horizon
             constraints.append(Q[7:, 1:-1] + vel[6:, :] * T + acc[6:, :] * (T**2 / 2))
         g = ca.vertcat(*[ca.vec(expr) for expr in constraints])

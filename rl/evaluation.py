@@ -80,8 +80,8 @@ class Evaluation:
     def __init__(self, runner: Runner):
         self.runner = runner
         self._nominal_world = None
-        self.rollout_seconds: list[float] = []  # wall time of each evaluation rollout
-        # the kept candidates, best first: {"score", "iteration", "source", "file", "row"}
+        self.longest_rollout = 0.0  # wall time of the longest evaluation rollout so far [s]
+        # the kept candidates, best first: score, iteration, source, file and the METRICS
         self.top: list[dict] = []
 
     @property
@@ -125,7 +125,7 @@ class Evaluation:
         def track(seed: int, world: World) -> tuple[float, dict]:
             start = time.perf_counter()
             traj = rollout(controller, motion, seed=seed, world=world, init_dof_noise=0.02)
-            self.rollout_seconds.append(time.perf_counter() - start)
+            self.longest_rollout = max(self.longest_rollout, time.perf_counter() - start)
             return traj.elr, tracking_metrics(traj.achieved, traj.reference).as_dict()
 
         nominal = [track(seed, self._nominal_world) for seed in seeds]
@@ -242,10 +242,10 @@ class Evaluation:
         rollouts at the longest evaluation rollout's wall time so far (the candidates finish
         the clip; most evaluation rollouts fall early)."""
         c = self.runner.config
-        if c.rerate_top <= 0 or not c.eval_every or not self.rollout_seconds:
+        if c.rerate_top <= 0 or not c.eval_every:
             return 0.0
         per_candidate = max(c.rerate_seeds, 1) * (2 if self.randomised else 1)
-        return c.rerate_top * per_candidate * max(self.rollout_seconds)
+        return c.rerate_top * per_candidate * self.longest_rollout
 
     def rerate(self) -> dict | None:
         """Every kept candidate from ``rerate_seeds`` fresh noise seeds, in the nominal and
