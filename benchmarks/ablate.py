@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.ablate_presets import PRESETS, RECIPE, Preset, Variant
+from benchmarks.ablate_presets import PRESETS, RECIPE, SELECTION_FIELDS, Preset, Variant
 
 
 def run_folder(runs: Path, motion: str, variant: str, seed: int) -> Path:
@@ -93,11 +93,34 @@ def policy_file(run: Path) -> Path:
     return run / "best.pt"
 
 
+def policy_phase(run: Path) -> tuple[int, str | None]:
+    """The iteration of a run's policy (``policy_file``) and the training phase it was saved
+    in ("dagger", "warmup", "ppo"): from the checkpoint, else (a slim export) from the
+    ``progress.csv`` row of that iteration beside it; None where neither says."""
+    import csv
+
+    from rl.policy import read_checkpoint
+
+    ckpt = read_checkpoint(policy_file(run))
+    iteration = int(ckpt.get("iteration", -1))
+    if "phase" in ckpt:
+        return iteration, str(ckpt["phase"])
+    log = run / "progress.csv"
+    if log.is_file():
+        with log.open(newline="") as f:
+            for row in csv.DictReader(f):
+                if row.get("iteration") == str(iteration) and row.get("phase"):
+                    return iteration, row["phase"]
+    return iteration, None
+
+
 def check_runs(preset: Preset, runs: dict[str, Path], expected: dict[str, dict]) -> list[str]:
     """Problems with the runs of one motion: one run standing for two variants; a run whose
     recorded value of the ablation's fields is not its variant's (``expected``: the config
     each variant's command builds); fields outside the preset's where a run's recorded config
-    differs from the first variant's (``motion`` and the budget included)."""
+    differs from the first variant's (``motion`` and the budget included; not how the run
+    chose its policy, ``SELECTION_FIELDS``); a policy saved before PPO's first actor update
+    (the QP's clone stands for no variant)."""
     problems, base_name = [], preset.variants[0].name
     paths = [run.resolve() for run in runs.values()]
     if len(set(paths)) < len(paths):
@@ -108,9 +131,17 @@ def check_runs(preset: Preset, runs: dict[str, Path], expected: dict[str, dict])
             want, got = expected[name][field], recorded[name].get(field)
             if json.dumps(want) != json.dumps(got):
                 problems.append(f"{run} trained with {field} = {got!r}; the variant {name} asks {want!r}")
+        iteration, phase = policy_phase(run)
+        if phase not in (None, "ppo"):
+            problems.append(
+                f"{policy_file(run)} is iteration {iteration}, saved in the {phase} phase: the QP's clone, "
+                f"before PPO met the variant's rewards; train with --best-from-ppo (the ablation's recipe)"
+            )
         if name != base_name:
             extra = [
-                f for f in config_differences(recorded[base_name], recorded[name]) if f not in preset.fields
+                f
+                for f in config_differences(recorded[base_name], recorded[name])
+                if f not in preset.fields and f not in SELECTION_FIELDS
             ]
             if extra:
                 problems.append(f"{run} differs from {runs[base_name]} in {', '.join(extra)}, not only in "

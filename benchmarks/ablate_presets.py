@@ -8,8 +8,16 @@ from dataclasses import dataclass
 from rl.__main__ import TEACHER_RECIPE
 
 # the teacher recipe, spelled out (so a variant's command says what it trained with): every
-# variant trains with it
-RECIPE = ("--teacher", "qp", *(str(x) for flag, value in TEACHER_RECIPE.items() for x in (flag, value)))
+# variant trains with it, its best.pt chosen after the hand-over to PPO (the DAgger clone is
+# the QP's, whatever the variant)
+RECIPE = (
+    "--teacher",
+    "qp",
+    *(str(x) for flag, value in TEACHER_RECIPE.items() for x in (flag, value)),
+    "--best-from-ppo",
+)
+# how a run chooses its policy, not how it trains: runs that differ only here compare
+SELECTION_FIELDS = ("best_from_ppo",)
 
 
 @dataclass(frozen=True)

@@ -160,6 +160,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="noise seeds (and as many randomised worlds) of the final re-rating, none of the bench's",
     )
     flags.add(
+        "--best-from-ppo",
+        "best_from_ppo",
+        help="with --teacher: best.pt only from evaluations after the hand-over to PPO (reward ablations: "
+        "the DAgger clone never met the reward)",
+    )
+    flags.add(
         "--adaptive-sampling",
         "adaptive_sampling",
         help="BeyondMimic's adaptive sampling: episodes start more often in the seconds of the clip where "

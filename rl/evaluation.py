@@ -175,9 +175,12 @@ class Evaluation:
 
     def evaluate_and_select(self, row: dict) -> None:
         """The periodic evaluation(s) into ``row``; best.pt replaced where one scores better
-        than every evaluation before it (``row["best"]`` says whose weights it took)."""
+        than every evaluation before it (``row["best"]`` says whose weights it took). With
+        ``best_from_ppo`` the evaluations before PPO's first actor update are only logged."""
         runner = self.runner
         row.update(self.evaluate())
+        if runner.config.best_from_ppo and runner.config.teacher and runner.phase != "ppo":
+            return  # the clone (DAgger, or the critic's warm-up) is measured, never chosen
         candidates = [("actor", evaluation_score(row, "eval/", self.randomised), None)]
         if runner.ema_actor is not None:
             with self.actor_weights(runner.ema_actor):

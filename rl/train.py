@@ -59,6 +59,9 @@ class TrainConfig:
     # fresh seeds and as many randomised worlds; best.pt is the one that does best there (0: off)
     rerate_top: int = 5
     rerate_seeds: int = 10
+    # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
+    # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
+    best_from_ppo: bool = False
     # BeyondMimic's adaptive sampling of episode starts (rl.sampling); off: PBHC's uniform RSI
     adaptive_sampling: bool = False
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process

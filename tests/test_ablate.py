@@ -168,3 +168,30 @@ def test_sim2sim_preset_trains_both_variants_and_scores_them_in_both_worlds(tmp_
         ["sim2sim", *common, "--use", f"nodr={other}", "--seeds", "1", "--out", str(tmp_path / "x")]
     )
     assert refused == 4 and "differs from" in (tmp_path / "x" / "table.md").read_text()
+
+
+def test_a_reward_ablation_never_scores_the_qps_clone(tmp_path):
+    """``--best-from-ppo`` (the ablation recipe's) logs the DAgger evaluations but chooses best.pt
+    after the hand-over; a run whose policy is the clone is refused by the report."""
+    import csv
+
+    from benchmarks.ablate import check_runs, policy_phase
+    from rl.__main__ import train_main
+
+    tiny = TINY.replace("--eval-every 0", "--eval-every 1 --eval-seeds 1").split()
+    argv = ["slow_squat", "--teacher", "qp", "--no-dr", *tiny, "--seed", "4"]
+    chosen_late = tmp_path / "late"
+    assert train_main([*argv, "--steps", "240", "--best-from-ppo", "--out", str(chosen_late)]) == 0
+    with (chosen_late / "progress.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["phase"] for r in rows if r["eval/elr"]][:2] == ["dagger", "dagger"]  # measured ...
+    assert all(r["best"] == "" for r in rows if r["phase"] != "ppo")  # ... never chosen
+    assert (chosen_late / "best.pt").is_file() and policy_phase(chosen_late)[1] == "ppo"
+    clone = tmp_path / "clone"  # the budget ends inside DAgger: its only policy is the clone
+    assert train_main([*argv, "--steps", "96", "--out", str(clone)]) == 0
+    assert policy_phase(clone)[1] == "dagger"
+    preset = PRESETS["contact-mask"]
+    expected = {v.name: variant_config("slow_squat", v, 4, ["--steps", "240"]) for v in preset.variants}
+    problems = check_runs(preset, {"with": chosen_late, "without": clone}, expected)
+    assert any("saved in the dagger phase" in p and str(clone) in p for p in problems), problems
+    assert not any(str(chosen_late / "best.pt") in p and "phase" in p for p in problems)
