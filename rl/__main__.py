@@ -20,8 +20,17 @@ from robot.config_flags import ConfigFlags
 TEACHER_RECIPE = {"--envs": 16, "--eval-every": 5, "--teacher-minutes": 12.0, "--body-frame": "root-xy"}
 
 
-def _given(argv: list[str], flag: str) -> bool:
-    return any(a == flag or a.startswith(flag + "=") for a in argv)
+def _given(parser: argparse.ArgumentParser, argv: list[str], flag: str) -> bool:
+    """Whether ``argv`` sets ``flag``, in any spelling argparse takes: ``--flag V``,
+    ``--flag=V`` or a prefix it resolves to ``flag`` alone (``--env 8`` for ``--envs``)."""
+    options = [o for action in parser._actions for o in action.option_strings if o.startswith("--")]
+    for token in argv:
+        if token == "--":
+            break
+        name = token.split("=", 1)[0]
+        if name == flag or (name.startswith("--") and [o for o in options if o.startswith(name)] == [flag]):
+            return True
+    return False
 
 
 def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
@@ -183,7 +192,7 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     args = parser.parse_args(argv)
     if args.teacher:
         for flag, value in TEACHER_RECIPE.items():
-            if not _given(argv, flag):
+            if not _given(parser, argv, flag):
                 setattr(args, flag.lstrip("-").replace("-", "_"), value)
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")

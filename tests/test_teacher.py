@@ -335,3 +335,6 @@ def test_the_teacher_recipe_sets_its_flags_unless_the_command_line_gives_them():
         and own.body_pos_frame == "world"
         and own.eval_every == TEACHER_RECIPE["--eval-every"]
     )
+    # an abbreviation argparse resolves to the flag counts as giving it
+    short = config("--teacher", "qp", "--env", "4", "--body-f=world")
+    assert short.num_envs == 4 and short.body_pos_frame == "world"
