@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from benchmarks.ablate import PRESETS, config_differences, variant_config
+from benchmarks.ablate_presets import PRESETS
+from benchmarks.ablate_runs import config_differences, variant_config
 from rl import rewards as R
 
 TINY = "--envs 2 --steps-per-env 24 --teacher-samples 96 --eval-every 0 --rerate-top 0 --critic-warmup 1"
@@ -175,7 +176,7 @@ def test_a_reward_ablation_never_scores_the_qps_clone(tmp_path):
     after the hand-over; a run whose policy is the clone is refused by the report."""
     import csv
 
-    from benchmarks.ablate import check_runs, policy_phase
+    from benchmarks.ablate_runs import check_runs, policy_phase
     from rl.__main__ import train_main
 
     tiny = TINY.replace("--eval-every 0", "--eval-every 1 --eval-seeds 1").split()
