@@ -26,10 +26,11 @@ from rl import checkpoint
 from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
 from rl.evaluation import Evaluation
-from rl.ppo import PPO, ActorCritic, PPOConfig, gae
+from rl.ppo import PPO, ActorCritic, PPOConfig
+from rl.rollouts import dagger_rollouts, ppo_rollouts
 from rl.sampling import START_COLUMNS, AdaptiveSamplingConfig, start_distribution_row
 from rl.spaces import num_actions
-from rl.teacher import DaggerDataset, TeacherConfig, clone_step, teacher_share
+from rl.teacher import DaggerDataset, TeacherConfig, clone_step
 
 
 @dataclass
@@ -173,109 +174,12 @@ class Runner:
 
     # ------------------------------------------------------------------ loop
     def collect(self, obs: np.ndarray, critic: np.ndarray):
-        n, steps, model = self.config.num_envs, self.config.steps_per_env, self.model
-        buf = {
-            k: []
-            for k in ("obs", "critic_obs", "actions", "logp", "values", "rewards", "dones", "mu", "sigma")
-        }
-        episode_lengths, errors = [], []
-        timing, clock = self.timing, time.perf_counter
-        kickstart = self.kickstarting
-        if kickstart:
-            buf["labels"] = []
-        for _ in range(steps):
-            t0 = clock()
-            if kickstart:  # the teacher's action at the state the policy acts in
-                buf["labels"].append(torch.from_numpy(self.env.teacher_actions()).float())
-                timing["teacher"] += clock() - t0
-                t0 = clock()
-            o, co = torch.from_numpy(obs), torch.from_numpy(critic)
-            with torch.no_grad():
-                if not self.frozen_obs_norm:
-                    model.obs_norm.update(o)
-                model.critic_norm.update(co)
-                o, co = model.obs_norm(o), model.critic_norm(co)  # stored normalised (see ppo.py)
-                dist = model.distribution_normalized(o)
-                action = dist.sample()
-                values = model.value_normalized(co)
-            t1, physics = clock(), self.env.batch.physics_seconds
-            next_obs, next_critic, rewards, dones, info = self.env.step(action.numpy().astype(float))
-            t2 = clock()
-            rewards = rewards.copy()
-            time_outs = info["time_outs"]
-            if time_outs.any():  # a time-out is not a failure: bootstrap from the state it reached
-                with torch.no_grad():
-                    boot = model.value(torch.from_numpy(info["terminal_critic_obs"])).numpy()
-                rewards[time_outs] += self.config.ppo.gamma * boot
-            physics = self.env.batch.physics_seconds - physics
-            timing["physics"] += physics
-            timing["env"] += t2 - t1 - physics
-            timing["inference"] += (t1 - t0) + (clock() - t2)
-            for key, value in (
-                ("obs", o),
-                ("critic_obs", co),
-                ("actions", action),
-                ("values", values),
-                ("mu", dist.mean),
-                ("sigma", dist.stddev),
-            ):
-                buf[key].append(value)
-            buf["logp"].append(dist.log_prob(action).sum(-1))
-            buf["rewards"].append(torch.from_numpy(rewards))
-            buf["dones"].append(torch.from_numpy(dones.astype(np.float32)))
-            episode_lengths += list(info["episode_steps"][dones])
-            errors.append(info["errors"])
-            obs, critic = next_obs, next_critic
-        with torch.no_grad():
-            last_values = model.value(torch.from_numpy(critic)).numpy()
-        stacked = {k: torch.stack(v) for k, v in buf.items()}
-        adv, ret = gae(
-            stacked["rewards"].numpy(), stacked["values"].numpy(), last_values, stacked["dones"].numpy(),
-            self.config.ppo.gamma, self.config.ppo.lam,
-        )  # fmt: skip
-        flat = {k: v.reshape(steps * n, *v.shape[2:]) for k, v in stacked.items()}
-        flat["advantages"] = torch.from_numpy(adv.reshape(steps * n, -1)).float()
-        flat["returns"] = torch.from_numpy(ret.reshape(steps * n, -1)).float()
-        mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
-        return obs, critic, flat, episode_lengths, mean_errors
+        """One PPO iteration's rollouts (``rl.rollouts.ppo_rollouts``)."""
+        return ppo_rollouts(self, obs, critic)
 
     def collect_dagger(self, obs: np.ndarray, critic: np.ndarray):
-        """One DAgger iteration's rollouts: the teacher's action is executed with probability
-        ``teacher_share`` per world and step, the student's deterministic one otherwise;
-        every visited state goes into the aggregate with the teacher's label."""
-        n, model, env = self.config.num_envs, self.model, self.env
-        episode_lengths, errors, executed = [], [], 0
-        timing, clock = self.timing, time.perf_counter
-        for _ in range(self.config.steps_per_env):
-            t0 = clock()
-            labels = env.teacher_actions()
-            t1 = clock()
-            timing["teacher"] += t1 - t0
-            o = torch.from_numpy(obs)
-            with torch.no_grad():
-                model.obs_norm.update(o)
-                model.critic_norm.update(torch.from_numpy(critic))
-                student = model.act_deterministic(o).numpy().astype(float)
-            tc = self.config.teacher_config
-            beta = teacher_share(self.dagger.total, tc.mix_samples, tc.min_share)
-            use_teacher = self.rng.random(n) < beta
-            executed += int(use_teacher.sum())
-            self.dagger.add(obs, labels.astype(np.float32))
-            actions = np.where(use_teacher[:, None], labels, student)
-            if self.config.teacher_config.explore_std > 0:
-                actions = actions + self.rng.normal(
-                    0.0, self.config.teacher_config.explore_std, actions.shape
-                )
-            t2, physics = clock(), env.batch.physics_seconds
-            obs, critic, _, dones, info = env.step(actions)
-            physics = env.batch.physics_seconds - physics
-            timing["physics"] += physics
-            timing["env"] += clock() - t2 - physics
-            timing["inference"] += t2 - t1
-            episode_lengths += list(info["episode_steps"][dones])
-            errors.append(info["errors"])
-        mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
-        return obs, critic, episode_lengths, mean_errors, executed / (n * self.config.steps_per_env)
+        """One DAgger iteration's rollouts (``rl.rollouts.dagger_rollouts``)."""
+        return dagger_rollouts(self, obs, critic)
 
     def _handover(self) -> None:
         """DAgger -> PPO: the exploration std set, the critic warmed up before the actor moves."""
