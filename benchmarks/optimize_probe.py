@@ -25,7 +25,7 @@ def probe(motion: str, frames: int, expand: bool) -> dict:
     ref_bodies = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos)
     config = opt.OptimizeConfig(threads=1, expand=expand)
     stance, _ = opt.reference_schedule(robot, ref, config)
-    problem = opt._Problem(robot, config)
+    problem = opt.WindowNLP(robot, config)
     t0 = time.process_time()
     solver, _ = problem.solver(frames)
     t1 = time.process_time()
