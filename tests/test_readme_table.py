@@ -58,6 +58,11 @@ ROWS = [
         "**taught by the QP, the recipe, seed 6**",
         "rl:{results}/teacher_horse_stance_rootxy_seed6/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, the recipe, seed 7**",
+        "rl:{results}/teacher_horse_stance_rootxy_seed7/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     (
         "Hooks_punch",
