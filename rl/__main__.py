@@ -20,19 +20,6 @@ from robot.config_flags import ConfigFlags
 TEACHER_RECIPE = {"--envs": 16, "--eval-every": 5, "--teacher-minutes": 12.0, "--body-frame": "root-xy"}
 
 
-def _given(parser: argparse.ArgumentParser, argv: list[str], flag: str) -> bool:
-    """Whether ``argv`` sets ``flag``, in any spelling argparse takes: ``--flag V``,
-    ``--flag=V`` or a prefix it resolves to ``flag`` alone (``--env 8`` for ``--envs``)."""
-    options = [o for action in parser._actions for o in action.option_strings if o.startswith("--")]
-    for token in argv:
-        if token == "--":
-            break
-        name = token.split("=", 1)[0]
-        if name == flag or (name.startswith("--") and [o for o in options if o.startswith(name)] == [flag]):
-            return True
-    return False
-
-
 def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argparse.Namespace]:
     """``kungfubot train``'s flags as a ``TrainConfig`` (and the parsed arguments); every
     default is ``TrainConfig``'s."""
@@ -190,10 +177,11 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     )
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    if args.teacher:
-        for flag, value in TEACHER_RECIPE.items():
-            if not _given(parser, argv, flag):
-                setattr(args, flag.lstrip("-").replace("-", "_"), value)
+    if args.teacher:  # the recipe as the defaults: a flag given, in any spelling argparse takes, wins
+        parser.set_defaults(
+            **{flag.lstrip("-").replace("-", "_"): value for flag, value in TEACHER_RECIPE.items()}
+        )
+        args = parser.parse_args(argv)
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")
     if args.teacher and args.residual:

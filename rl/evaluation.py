@@ -179,7 +179,7 @@ class Evaluation:
         ``best_from_ppo`` the evaluations before PPO's first actor update are only logged."""
         runner = self.runner
         row.update(self.evaluate())
-        if runner.config.best_from_ppo and runner.config.teacher and runner.phase != "ppo":
+        if runner.config.best_from_ppo and runner.phase != "ppo":
             return  # the clone (DAgger, or the critic's warm-up) is measured, never chosen
         candidates = [("actor", evaluation_score(row, "eval/", self.randomised), None)]
         if runner.ema_actor is not None:
