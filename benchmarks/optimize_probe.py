@@ -2,7 +2,8 @@
 ``motion optimize`` spends its CPU, with the NLP expanded to casadi SX and as an MX map.
 
 For each form: the solver's setup (process CPU seconds), the solve, IPOPT's iterations and
-the Hessian / Jacobian evaluation times from casadi's own statistics. Process CPU time, so
+the Hessian / Jacobian / other evaluation times and IPOPT's own share (the solve's
+CPU less every evaluation), from casadi's statistics. Process CPU time, so
 other jobs on the machine do not change the figures much (docs/optimize.md).
 """
 
@@ -40,6 +41,8 @@ def probe(motion: str, frames: int, expand: bool) -> dict:
         "status": info["status"],
         "hessian": stats.get("t_proc_nlp_hess_l", 0.0),
         "jacobian": stats.get("t_proc_nlp_jac_g", 0.0),
+        "other": sum(stats.get(f"t_proc_nlp_{k}", 0.0) for k in ("f", "g", "grad_f", "grad")),
+        "ipopt": (t2 - t1) - sum(v for k, v in stats.items() if k.startswith("t_proc_nlp_")),
     }
 
 
@@ -49,15 +52,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--motion", default="front_kick")
     parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--form", choices=("both", "mx", "sx"), default="both")
     args = parser.parse_args(argv)
-    print("| form | setup (s CPU) | solve (s CPU) | Hessian | Jacobian | iterations | per iteration (s) |")
-    print("|---|---|---|---|---|---|---|")
-    for expand in (False, True):
+    print(
+        "| form | setup (s CPU) | solve (s CPU) | Hessian | Jacobian | other evaluations | IPOPT itself "
+        "| iterations | per iteration (s) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    forms = {"both": (False, True), "mx": (False,), "sx": (True,)}[args.form]
+    for expand in forms:
         r = probe(args.motion, args.frames, expand)
         name = "SX, expanded" if expand else "MX map"
         print(
             f"| {name} | {r['setup']:.1f} | {r['solve']:.1f} | {r['hessian']:.1f} | {r['jacobian']:.1f} "
-            f"| {r['iterations']} ({r['status']}) | {r['solve'] / max(r['iterations'], 1):.2f} |"
+            f"| {r['other']:.1f} | {r['ipopt']:.1f} | {r['iterations']} ({r['status']}) | {r['solve'] / max(r['iterations'], 1):.2f} |"
         )
     return 0
 

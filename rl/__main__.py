@@ -111,6 +111,13 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="the action std's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
     )
     flags.add(
+        "--ppo-epochs",
+        "ppo.epochs",
+        help="passes over each batch per PPO update (PBHC, rsl_rl: 5); the update is compute-bound "
+        "here, so fewer passes buy more samples an hour (docs/teacher.md)",
+    )
+    flags.add("--ppo-minibatches", "ppo.minibatches", help="mini-batches per pass (PBHC, rsl_rl: 4)")
+    flags.add(
         "--critic-lr",
         "ppo.critic_lr",
         help="the critic's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",

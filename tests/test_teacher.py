@@ -338,3 +338,5 @@ def test_the_teacher_recipe_sets_its_flags_unless_the_command_line_gives_them():
     # an abbreviation argparse resolves to the flag counts as giving it
     short = config("--teacher", "qp", "--env", "4", "--body-f=world")
     assert short.num_envs == 4 and short.body_pos_frame == "world"
+    # PPO's passes over a batch: PBHC's 5 unless given
+    assert taught.ppo.epochs == 5 and config("--teacher", "qp", "--ppo-epochs", "2").ppo.epochs == 2
