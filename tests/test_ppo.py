@@ -1,0 +1,258 @@
+"""PPO's update and what a run keeps: the std's and the critic's own learning rates, the actor
+weight average, evaluations and the re-rated best.pt, the anchor to labels, the curves."""
+
+import csv
+
+import pytest
+import torch
+
+
+def sampled_batch(model, n: int = 256) -> dict[str, torch.Tensor]:
+    """A PPO batch of ``n`` random (normalised) observations and actions drawn from ``model``'s
+    Gaussian, zero values and returns; the caller sets ``advantages``."""
+    obs = torch.randn(n, model.obs_norm.mean.shape[0])
+    critic = torch.randn(n, model.critic_norm.mean.shape[0])
+    with torch.no_grad():
+        dist = model.distribution_normalized(obs)
+        actions = dist.sample()
+    return dict(
+        obs=obs, critic_obs=critic, actions=actions, logp=dist.log_prob(actions).sum(-1),
+        mu=dist.mean, sigma=dist.stddev, values=torch.zeros(n, 1), returns=torch.zeros(n, 1),
+    )  # fmt: skip
+
+
+def test_std_learning_rate_moves_the_std_while_the_kl_rate_holds_the_mean():
+    """After a hand-over the KL-adaptive rate is ~1e-6; ``std_lr`` lets the action std move
+    anyway. Advantages that reward actions near the mean must shrink the std, and only it."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    torch.manual_seed(0)
+    config = PPOConfig(lr=1e-8, min_lr=1e-8, max_lr=1e-8, std_lr=1e-2, init_std=0.3, entropy_coef=0.0)
+    model = ActorCritic(4, 5, 2, 1, config)
+    ppo = PPO(model, config)
+    batch = sampled_batch(model)
+    actions, mu, sigma = batch["actions"], batch["mu"], batch["sigma"]
+    batch["advantages"] = -((actions - mu) / sigma).pow(2).sum(-1, keepdim=True)  # near the mean: better
+    weights = [p.detach().clone() for p in model.actor.parameters()]
+    std_before = model.log_std.detach().exp().clone()
+    ppo.update(batch)
+    std_after = model.log_std.detach().exp()
+    assert (std_after < 0.95 * std_before).all()  # 20 Adam steps of 1e-2 on log std: about -18 %
+    moved = max(
+        float((p.detach() - w).abs().max()) for p, w in zip(model.actor.parameters(), weights, strict=True)
+    )
+    assert moved < 1e-6
+
+
+def test_critic_learning_rate_fits_the_values_while_the_kl_rate_holds_the_actor():
+    """After a hand-over the KL-adaptive rate (~1e-6) also held the critic, so its warm-up
+    barely fitted the cloned policy's returns. With ``critic_lr`` the critic moves at its
+    own rate: one update on fixed returns must cut the value loss, the actor stay put."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    def value_loss_after_update(critic_lr: float) -> tuple[float, float, float]:
+        torch.manual_seed(0)
+        config = PPOConfig(lr=1e-6, min_lr=1e-6, max_lr=1e-6, critic_lr=critic_lr, init_std=0.3)
+        model = ActorCritic(4, 5, 2, 1, config)
+        ppo = PPO(model, config)
+        batch = sampled_batch(model)
+        batch["returns"] = batch["critic_obs"][:, :1] * 0.5 + 1.0  # a value the critic can fit
+        batch["values"] = model.value_normalized(batch["critic_obs"]).detach()
+        batch["advantages"] = torch.zeros_like(batch["returns"])
+        weights = [p.detach().clone() for p in model.actor.parameters()]
+
+        def loss() -> float:
+            with torch.no_grad():
+                return float(((model.value_normalized(batch["critic_obs"]) - batch["returns"]) ** 2).mean())
+
+        before = loss()
+        ppo.update(batch, actor=False)  # the warm-up's update: the value loss alone
+        moved = max(
+            float((p.detach() - w).abs().max())
+            for p, w in zip(model.actor.parameters(), weights, strict=True)
+        )
+        return before, loss(), moved
+
+    before, shared_rate, _ = value_loss_after_update(0.0)
+    _, own_rate, actor_moved = value_loss_after_update(1e-3)
+    assert shared_rate > 0.9 * before  # at the KL-adaptive 1e-6 the critic hardly moves
+    assert own_rate < 0.5 * before
+    assert actor_moved == 0.0  # a critic-only update leaves the actor exactly as it was
+
+
+def test_actor_weight_average_is_an_ema_and_best_pt_carries_the_winner(tmp_path):
+    """``actor_ema``: after each PPO update the average moves by (1 - decay) towards the
+    actor; an evaluation rates the average beside the actor (and, with ``eval_dr``, both
+    in randomised worlds too, see the next test), and best.pt holds the weights of whichever scored better
+    while the run's own actor is left as the optimiser moved it."""
+    from rl.train import Runner, TrainConfig
+
+    out = tmp_path / "run"
+    config = TrainConfig(
+        motion="slow_squat", num_envs=2, steps_per_env=8, max_steps=16, actor_ema=0.75, eval_dr=True
+    )
+    runner = Runner(config, out)
+    runner.train(progress=False)  # one PPO update: the average starts as that actor
+    assert runner.ema_actor is not None
+    start = [p.detach().clone() for p in runner.ema_actor.parameters()]
+    with torch.no_grad():
+        for p in runner.model.actor.parameters():
+            p.add_(torch.randn_like(p))
+    runner.evaluation.update_average()
+    for average, begun, actor in zip(
+        runner.ema_actor.parameters(), start, runner.model.actor.parameters(), strict=True
+    ):
+        torch.testing.assert_close(average, 0.75 * begun + 0.25 * actor)
+    actor_before = copy_state(runner.model.actor)
+    row: dict = {}
+    runner.evaluation.evaluate_and_select(row)
+    assert {"eval/elr", "eval/E_mpbpe_mm", "eval_ema/elr", "eval_ema/E_mpbpe_mm"} <= set(row)
+    for key, value in copy_state(runner.model.actor).items():
+        torch.testing.assert_close(value, actor_before[key])  # evaluation swaps weights back
+    saved = torch.load(out / "best.pt", weights_only=True)["model"]
+    winner = copy_state(runner.ema_actor) if row["best"] == "ema" else actor_before
+    loser = actor_before if row["best"] == "ema" else copy_state(runner.ema_actor)
+    first = next(iter(winner))
+    torch.testing.assert_close(saved[f"actor.{first}"], winner[first])
+    assert not torch.allclose(saved[f"actor.{first}"], loser[first])
+    # a resumed run takes the average up where it was
+    again = Runner(config, out)
+    runner.save()
+    again.load(out / "model.pt")
+    for a, b in zip(again.ema_actor.parameters(), runner.ema_actor.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_an_evaluation_goes_to_randomised_worlds_only_when_every_nominal_rollout_finished(tmp_path):
+    """A residual that starts as the QP finishes slow_squat on every nominal seed and is then
+    also tracked in the bench's randomised worlds for those seeds; the same run with a
+    broken actor falls in the nominal world and spends no rollouts on randomised ones."""
+    from dataclasses import replace
+
+    from rl.ppo import PPOConfig
+    from rl.train import Runner, TrainConfig
+
+    config = TrainConfig(
+        motion="slow_squat", num_envs=2, residual=True, eval_seeds=2, eval_dr=True,
+        ppo=PPOConfig(zero_action_init=True),
+    )  # fmt: skip
+    runner = Runner(config, tmp_path / "run")
+    row = runner.evaluation.evaluate()
+    assert row["eval/elr"] == 1.0
+    assert 0.5 < row["eval/elr_dr"] <= 1.0 and row["eval/E_mpbpe_dr_mm"] > 0
+    with torch.no_grad():
+        runner.model.actor[-1].bias.fill_(3.0)  # 0.75 rad off every joint's target
+    row = runner.evaluation.evaluate()
+    assert row["eval/elr"] < 1.0 and "eval/elr_dr" not in row
+    assert replace(config, eval_dr=None).dr is False  # eval_dr follows dr by default
+    assert Runner(replace(config, eval_dr=None), tmp_path / "b").evaluation.randomised is False
+
+
+def test_best_pt_is_the_kept_evaluation_that_does_best_when_re_rated(tmp_path, monkeypatch):
+    """``rerate_top``: the K best periodic evaluations' checkpoints stay in top/ (one pushed
+    out is deleted); at the end every kept one is rated again on fresh seeds, always in the
+    randomised worlds too, and best.pt becomes the one that holds best there, not the one
+    that was luckiest in its own evaluation. A resumed run keeps the candidates up to its
+    checkpoint. The rollouts are replaced by designed figures; each checkpoint is told
+    apart by a marker in its action std."""
+    import dataclasses
+
+    from rl.evaluation import Evaluation
+    from rl.train import Runner, TrainConfig
+
+    def row(prefix, elr, error, elr_dr):
+        figures = {f"{prefix}elr": elr, f"{prefix}E_mpbpe_mm": error, f"{prefix}E_g_mpbpe_mm": 2 * error}
+        return figures | ({f"{prefix}elr_dr": elr_dr, f"{prefix}E_mpbpe_dr_mm": error} if elr_dr else {})
+
+    periodic = {1: (1.0, 30.0, 1.0), 2: (1.0, 25.0, 1.0), 3: (0.6, 40.0, None), 4: (1.0, 20.0, 1.0)}
+    rerated = {2: (1.0, 26.0, 1.0), 4: (1.0, 21.0, 0.8)}  # the 20 mm evaluation was lucky
+
+    def measure(self, controller, seeds, prefix, randomised_always):
+        marker = round(float(controller.model.log_std.detach()[0]))
+        assert randomised_always == (prefix == "rerate/") and len(seeds) == (3 if randomised_always else 1)
+        return row(prefix, *(rerated if randomised_always else periodic)[marker])
+
+    monkeypatch.setattr(Evaluation, "measure", measure)
+    out = tmp_path / "run"
+    config = TrainConfig(motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=2, rerate_seeds=3)
+    runner = Runner(config, out)
+
+    def best_marker(path):
+        return round(float(torch.load(path, weights_only=True)["model"]["log_std"][0]))
+
+    for iteration in periodic:
+        runner.iteration = iteration
+        with torch.no_grad():
+            runner.model.log_std.fill_(float(iteration))
+        runner.evaluation.evaluate_and_select({})
+        if iteration == 2:
+            runner.save()
+    assert sorted(p.name for p in (out / "top").glob("*.pt")) == [
+        "iteration_000002.pt",
+        "iteration_000004.pt",
+    ]
+    assert best_marker(out / "best.pt") == 4  # the periodic choice
+    assert runner.evaluation.rerate()["iteration"] == 2
+    assert best_marker(out / "best.pt") == 2
+    rows = list(csv.DictReader((out / "rerate.csv").open()))
+    assert [(r["iteration"], r["chosen"]) for r in rows] == [("4", ""), ("2", "yes")]
+    assert float(rows[0]["eval/E_mpbpe_mm"]) == 20.0 and float(rows[0]["rerate/elr_dr"]) == 0.8
+    resumed = Runner(config, out)
+    resumed.load(out / "model.pt")  # saved at iteration 2: the iteration-4 candidate came later
+    assert [e["iteration"] for e in resumed.evaluation.top] == [2]
+    off = Runner(dataclasses.replace(config, rerate_top=0), tmp_path / "off")
+    with torch.no_grad():
+        off.model.log_std.fill_(1.0)
+    off.evaluation.evaluate_and_select({})
+    assert not (tmp_path / "off" / "top").exists() and off.evaluation.rerate() is None
+
+
+def copy_state(module: torch.nn.Module) -> dict:
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}
+
+
+def test_anchor_pulls_the_actor_to_a_fixed_labelled_set_only_when_asked():
+    """``anchor_coef``: PPO's actor loss gains the squared distance to a fixed labelled set
+    (DAgger's aggregate). From the same start and the same batch, the update with the anchor
+    ends nearer those labels than the plain one, and the plain one is not pulled at all
+    (its distance matches an update that never saw the set)."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    def one_update(anchor_coef: float, with_anchor: bool) -> float:
+        torch.manual_seed(0)
+        config = PPOConfig(lr=1e-3, min_lr=1e-3, max_lr=1e-3, init_std=0.3)
+        model = ActorCritic(4, 5, 2, 1, config)
+        ppo = PPO(model, config)
+        batch = sampled_batch(model)
+        batch["advantages"] = torch.randn(256, 1)
+        generator = torch.Generator().manual_seed(1)
+        anchor_obs, anchor_labels = torch.randn(512, 4, generator=generator), torch.ones(512, 2)
+
+        def anchor(n):
+            return anchor_obs[:n], anchor_labels[:n]
+
+        stats = ppo.update(batch, anchor=anchor if with_anchor else None, anchor_coef=anchor_coef)
+        assert (stats["anchor_loss"] > 0) == (with_anchor and anchor_coef > 0)
+        with torch.no_grad():
+            return float(torch.mean((model.act_deterministic(anchor_obs) - anchor_labels) ** 2))
+
+    plain, anchored = one_update(0.0, True), one_update(10.0, True)
+    assert anchored < 0.5 * plain
+    assert plain == pytest.approx(one_update(10.0, False), rel=1e-6)
+
+
+def test_curves_count_the_ppo_stage_evaluations_that_finished(tmp_path, capsys):
+    """``kungfubot curves`` prints, per run, how many PPO-stage evaluations finished the clip
+    and the best error among those (DAgger's evaluations are not counted)."""
+    from rl.curves import main
+
+    log = tmp_path / "progress.csv"
+    log.write_text(
+        "iteration,total_steps,phase,eval/elr,eval/E_mpbpe_mm,eval/E_g_mpbpe_mm\n"
+        "10,100,dagger,1.0,20.0,50.0\n"
+        "20,200,ppo,1.0,31.0,60.0\n"
+        "30,300,ppo,0.5,25.0,70.0\n"
+        "40,400,ppo,1.0,29.5,65.0\n"
+    )
+    main([str(log), "--out", str(tmp_path / "c.png")])
+    assert "PPO stage: 2 of 3 evaluations finished the clip, the best at 29.5 mm" in capsys.readouterr().out
