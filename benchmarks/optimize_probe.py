@@ -1,5 +1,6 @@
 """``python -m benchmarks.optimize_probe [--frames N] [--motion M]``: where one window of
-``motion optimize`` spends its CPU, with the NLP expanded to casadi SX and as an MX map.
+``motion optimize`` spends its CPU, with the NLP expanded to casadi SX, as an MX map, or with the per-frame dynamics'
+derivatives compiled (``--compiled``; the setup then includes gcc's compile unless cached).
 
 For each form: the solver's setup (process CPU seconds), the solve, IPOPT's iterations and
 the Hessian / Jacobian / other evaluation times and IPOPT's own share (the solve's
@@ -19,12 +20,12 @@ from motion.io import load_motion
 from robot.model import default_robot
 
 
-def probe(motion: str, frames: int, expand: bool) -> dict:
+def probe(motion: str, frames: int, expand: bool, compiled: bool = False) -> dict:
     robot = default_robot()
     ref = load_motion(motion).resample(50.0).slice(0, frames)
     ref_q = opt.configurations(robot, ref)
     ref_bodies = robot.body_positions(ref.root_pos, ref.root_quat, ref.dof_pos)
-    config = opt.OptimizeConfig(threads=1, expand=expand)
+    config = opt.OptimizeConfig(threads=1, expand=expand, compiled=compiled)
     stance, _ = opt.reference_schedule(robot, ref, config)
     problem = opt.WindowNLP(robot, config)
     t0 = time.process_time()
@@ -52,17 +53,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--motion", default="front_kick")
     parser.add_argument("--frames", type=int, default=60)
-    parser.add_argument("--form", choices=("both", "mx", "sx"), default="both")
+    parser.add_argument("--form", choices=("both", "mx", "sx", "compiled", "sx-compiled"), default="both")
     args = parser.parse_args(argv)
     print(
         "| form | setup (s CPU) | solve (s CPU) | Hessian | Jacobian | other evaluations | IPOPT itself "
         "| iterations | per iteration (s) |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    forms = {"both": (False, True), "mx": (False,), "sx": (True,)}[args.form]
-    for expand in forms:
-        r = probe(args.motion, args.frames, expand)
-        name = "SX, expanded" if expand else "MX map"
+    forms = {
+        "both": ("mx", "sx"), "mx": ("mx",), "sx": ("sx",), "compiled": ("compiled",),
+        "sx-compiled": ("sx", "compiled"),
+    }[args.form]  # fmt: skip
+    names = {"mx": "MX map", "sx": "SX, expanded", "compiled": "SX, dynamics compiled (--compiled)"}
+    for form in forms:
+        r = probe(args.motion, args.frames, expand=form != "mx", compiled=form == "compiled")
+        name = names[form]
         print(
             f"| {name} | {r['setup']:.1f} | {r['solve']:.1f} | {r['hessian']:.1f} | {r['jacobian']:.1f} "
             f"| {r['other']:.1f} | {r['ipopt']:.1f} | {r['iterations']} ({r['status']}) | {r['solve'] / max(r['iterations'], 1):.2f} |"

@@ -306,6 +306,12 @@ def build_parser() -> argparse.ArgumentParser:
         "expand",
         help="build the NLP in casadi SX (scalar) form: slower setup, faster derivatives",
     )
+    flags.add(
+        "--compiled",
+        "compiled",
+        help="the per-frame dynamics' derivatives as C compiled with gcc (cached under ~/.cache/kungfubot "
+        "or $KUNGFUBOT_CACHE; the first run compiles for a few minutes)",
+    )
     p_opt.set_defaults(optimize_flags=flags)
     p_build = sub.add_parser("builtins", help="regenerate assets/motions from their keyframes")
     p_build.add_argument("--out-dir", type=Path)

@@ -86,6 +86,9 @@ class OptimizeConfig:
     tolerance: float = 1e-6
     hessian: str = "exact"  # IPOPT's hessian_approximation: "exact" or "limited-memory" (L-BFGS)
     expand: bool = True  # the whole NLP as casadi SX (scalar) expressions: slower setup, faster derivatives
+    # the per-frame dynamics' Jacobian and Hessian from C compiled with gcc (cached on disk,
+    # motion.optimize_compiled): the same derivatives, several times faster to evaluate
+    compiled: bool = False
     threads: int = field(
         default_factory=lambda: os.cpu_count() or 1
     )  # for the per-frame dynamics and derivatives

@@ -53,6 +53,7 @@ class WindowNLP:
         tau = self.dynamics(q, v, a, f)
         self.node = ca.Function("node", [q_prev, q, q_next, f], [tau, v, a])
         self._solvers: dict[int, tuple] = {}
+        self._compiled = None  # CompiledFrame, built on the first compiled solver
 
     def solver(self, n_frames: int) -> tuple[ca.Function, ca.Function]:
         """IPOPT over a window of ``n_frames`` (built once per length; the references are
@@ -73,6 +74,36 @@ class WindowNLP:
             else self.node.map(n_frames - 2)
         )
         tau, vel, acc = node(Q[:, :-2], Q[:, 1:-1], Q[:, 2:], F[:, 1:-1])
+        x = ca.vertcat(ca.vec(Q), ca.vec(F))
+        p = ca.vertcat(ca.vec(ref_bodies), ca.vec(ref_joints))
+        cost, g = self._terms(Q, F, tau, vel, acc, ref_bodies, ref_joints)
+        options = {
+            "print_time": False,
+            "expand": config.expand,
+            "ipopt": {"max_iter": config.max_iter, "tol": config.tolerance, "print_level": 0, "sb": "yes",
+                      "mu_strategy": "adaptive", "hessian_approximation": config.hessian},
+        }  # fmt: skip
+        if config.compiled:  # the node's derivatives from compiled C (motion.optimize_compiled)
+            from motion.optimize_compiled import CompiledFrame, derivative_functions
+
+            if self._compiled is None:
+                self._compiled = CompiledFrame(self.node)
+            free = [ca.MX.sym(name, tau.shape[0], n_frames - 2) for name in ("tau", "v", "a")]
+            outputs = ca.vertcat(*[ca.vec(v) for v in free])
+            free_cost, free_g = self._terms(Q, F, *free, ref_bodies, ref_joints)
+            options["jac_g"], options["hess_lag"] = derivative_functions(
+                self._compiled, n_frames, config.threads, x, p, outputs,
+                ca.vertcat(ca.vec(tau), ca.vec(vel), ca.vec(acc)), free_g, free_cost, config.acceleration_weight,
+            )  # fmt: skip
+        solver = ca.nlpsol(f"window{n_frames}", "ipopt", {"x": x, "f": cost, "g": g, "p": p}, options)
+        self._solvers[n_frames] = (solver, ca.Function("torques", [Q, F], [tau]))
+        return self._solvers[n_frames]
+
+    def _terms(self, Q, F, tau, vel, acc, ref_bodies, ref_joints):
+        """The window's cost and constraints over its configurations ``Q``, forces ``F`` and
+        the node's outputs (torques, velocities, accelerations of the interior frames)."""
+        config = self.config
+        n_frames, n_feet = Q.shape[1], len(self.feet)
         bodies = self.bodies.map(n_frames)(Q)  # (24, 3 K)
         feet = self.foot_terms.map(n_frames)(Q)  # (11, feet K): frame k's feet in columns k feet + i
         cost = config.body_weight * ca.sumsqr(bodies - ref_bodies)
@@ -100,18 +131,7 @@ class WindowNLP:
             rot = quaternion_matrix(quat)
             tilt = ca.Function("tilt", [quat], [ca.vertcat(rot[2, 0], rot[2, 1])])
             constraints.append(tilt.map(n_frames)(Q[3:7, :]))
-        g = ca.vertcat(*[ca.vec(expr) for expr in constraints])
-        x = ca.vertcat(ca.vec(Q), ca.vec(F))
-        p = ca.vertcat(ca.vec(ref_bodies), ca.vec(ref_joints))
-        options = {
-            "print_time": False,
-            "expand": config.expand,
-            "ipopt": {"max_iter": config.max_iter, "tol": config.tolerance, "print_level": 0, "sb": "yes",
-                      "mu_strategy": "adaptive", "hessian_approximation": config.hessian},
-        }  # fmt: skip
-        solver = ca.nlpsol(f"window{n_frames}", "ipopt", {"x": x, "f": cost, "g": g, "p": p}, options)
-        self._solvers[n_frames] = (solver, ca.Function("torques", [Q, F], [tau]))
-        return self._solvers[n_frames]
+        return cost, ca.vertcat(*[ca.vec(expr) for expr in constraints])
 
 
 def finite_differences(q_prev, q, q_next, dt: float):

@@ -205,3 +205,39 @@ def test_a_plan_with_a_tilt_bound_keeps_the_pelvis_inside_the_fall_rule(squat, r
     standing = int(np.argmin(before[:, :, 2].mean(axis=0)))
     assert before[:, standing, 2].max() < 0.05  # on the floor
     assert after[:, standing, 2].max() < 0.05 and np.ptp(after[:, standing], axis=0).max() < 1e-3
+
+
+def test_compiled_dynamics_derivatives_are_casadis_own_and_give_the_same_plan(
+    squat, robot, request, monkeypatch
+):
+    """``--compiled`` assembles the window's constraint Jacobian and Lagrangian Hessian from
+    per-frame blocks of C compiled by gcc (``motion.optimize_compiled``). At a random point,
+    with every optional constraint and cost on, both equal casadi's own derivatives of the
+    same NLP; and IPOPT, given them, walks the same iterates to the same plan."""
+    import casadi as ca
+
+    from motion.optimize_compiled import CACHE_ENV
+    from motion.optimize_nlp import WindowNLP
+
+    monkeypatch.setenv(CACHE_ENV, str(request.config.cache.mkdir("kungfubot")))
+    every = replace(UNEXPANDED, threads=1, braking_horizon=0.1, max_tilt=0.7, force_rate_weight=1e-5)
+    own, compiled = (
+        WindowNLP(robot, every).solver(8)[0],
+        WindowNLP(robot, replace(every, compiled=True)).solver(8)[0],
+    )
+    rng = np.random.default_rng(0)
+    x = 0.1 * rng.standard_normal(own.size1_in(0))
+    x.reshape(-1)[: 30 * 8].reshape(8, 30)[:, 3:7] += (0.0, 0.0, 0.0, 1.0)
+    p = 0.1 * rng.standard_normal(own.size1_in(1))
+    lam_g = rng.standard_normal(own.size_in("lbg")[0])
+    for name, args in (("nlp_jac_g", (x, p)), ("nlp_hess_l", (x, p, 0.7, lam_g))):
+        expected = own.get_function(name).call(list(args))[-1]
+        got = compiled.get_function(name).call(list(args))[-1]
+        scale = float(ca.norm_inf(expected))
+        assert scale > 1.0 and float(ca.norm_inf(ca.triu(got) - ca.triu(expected))) < 1e-12 * scale, name
+        assert got.nnz() == expected.nnz()
+    plan, _, report = optimize(squat, replace(CONFIG, compiled=True))
+    reference_plan, _, _ = optimize(squat, UNEXPANDED)
+    assert report.feasible
+    assert np.abs(plan.root_pos - reference_plan.root_pos).max() < 1e-8
+    assert np.abs(plan.dof_pos - reference_plan.dof_pos).max() < 1e-8
