@@ -84,8 +84,9 @@ def compile_functions(functions: list[ca.Function]) -> Path:
         library.parent.mkdir(parents=True, exist_ok=True)
         partial = Path(tmp) / "frame.so"
         subprocess.run(["gcc", *GCC_FLAGS, str(source), "-o", str(partial)], check=True)
-        shutil.move(str(partial), library.with_suffix(".partial"))
-        os.replace(library.with_suffix(".partial"), library)  # whole or absent, for a parallel run
+        staged = library.with_suffix(f".{os.getpid()}.partial")  # on the cache's file system
+        shutil.move(str(partial), staged)
+        os.replace(staged, library)  # whole or absent for a run beside this one
     return library
 
 

@@ -214,9 +214,14 @@ def test_compiled_dynamics_derivatives_are_casadis_own_and_give_the_same_plan(
     per-frame blocks of C compiled by gcc (``motion.optimize_compiled``). At a random point,
     with every optional constraint and cost on, both equal casadi's own derivatives of the
     same NLP; and IPOPT, given them, walks the same iterates to the same plan."""
+    import shutil
+
     import casadi as ca
 
     from motion.optimize_compiled import CACHE_ENV
+
+    if shutil.which("gcc") is None:
+        pytest.skip("--compiled needs gcc (.ci/run installs it)")
     from motion.optimize_nlp import WindowNLP
 
     monkeypatch.setenv(CACHE_ENV, str(request.config.cache.mkdir("kungfubot")))
