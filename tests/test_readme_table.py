@@ -97,6 +97,16 @@ ROWS = [
         "**taught by the QP, randomised world** (`teacher_human_squat_dr/best.pt`",
         "rl:{results}/teacher_human_squat_dr/best.pt",
     ),
+    (
+        "human_squat",
+        "**taught by the QP, the recipe**",
+        "rl:{results}/teacher_human_squat_recipe_seed1/best.pt",
+    ),
+    (
+        "Charleston_dance",
+        "**taught by the QP, the recipe**",
+        "rl:{results}/teacher_charleston_recipe_seed1/best.pt",
+    ),
 ]
 
 
