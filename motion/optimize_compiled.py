@@ -153,7 +153,9 @@ def derivative_functions(
     g_of_outputs = ca.Function("g_outputs", [x, p, outputs], [ca.jacobian(g, outputs)]).expand()
     G_N = ca.sparsify(g_of_outputs(np.zeros(nx), np.zeros(p.shape[0]), np.zeros(outputs.shape[0])))
     g_value = ca.Function("g", [x, p, outputs], [g]).expand()(x, p, node_values)
-    jacobian = rest_jacobian(x, p, node_values) + ca.mtimes(G_N, jacobian_scatter(mapped(frame.jacobian)(*args)))
+    jacobian = rest_jacobian(x, p, node_values) + ca.mtimes(
+        G_N, jacobian_scatter(mapped(frame.jacobian)(*args))
+    )
     jac_g = ca.Function("jac_g", [x, p], [g_value, jacobian])
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
     lagrangian = lam_f * cost + ca.dot(lam_g, g)
@@ -166,4 +168,3 @@ def derivative_functions(
     hessian = rest_hessian(x, p, node_values, lam_f, lam_g) + hessian_scatter(blocks)
     hess_lag = ca.Function("hess_lag", [x, p, lam_f, lam_g], [ca.triu(hessian)])
     return jac_g, hess_lag
-
