@@ -1,6 +1,7 @@
 """``python -m benchmarks.optimize_probe [--frames N] [--motion M]``: where one window of
-``motion optimize`` spends its CPU, with the NLP expanded to casadi SX, as an MX map, or with the per-frame dynamics'
-derivatives compiled (``--compiled``; the setup then includes gcc's compile unless cached).
+``motion optimize`` spends its CPU, with the NLP expanded to casadi SX, as an MX map, or
+with the per-frame dynamics' derivatives compiled (``--compiled``; the setup then includes
+gcc's compile unless cached).
 
 For each form: the solver's setup (process CPU seconds), the solve, IPOPT's iterations and
 the Hessian / Jacobian / other evaluation times and IPOPT's own share (the solve's

@@ -48,22 +48,28 @@ class CompiledFrame:
     + c |a|^2`` against the stacked inputs."""
 
     def __init__(self, node: ca.Function):
-        inputs = [ca.SX.sym(f"in{i}", node.size1_in(i)) for i in range(node.n_in())]
-        outputs = node(*inputs)
-        z, stacked = ca.vertcat(*inputs), ca.vertcat(*outputs)
-        multipliers = [ca.SX.sym(f"mu{i}", out.shape[0]) for i, out in enumerate(outputs)]
-        weight = ca.SX.sym("c")
-        lagrangian = sum(ca.dot(mu, out) for mu, out in zip(multipliers, outputs, strict=True))
-        lagrangian += weight * ca.sumsqr(outputs[-1])
-        jacobian = ca.Function("frame_jacobian", inputs, [ca.jacobian(stacked, z)])
-        hessian = ca.Function(
-            "frame_hessian", [*inputs, *multipliers, weight], [ca.triu(ca.hessian(lagrangian, z)[0])]
-        )
+        jacobian, hessian = frame_functions(node)
         library = compile_functions([jacobian, hessian])
         self.jacobian = ca.external("frame_jacobian", str(library))
         self.hessian = ca.external("frame_hessian", str(library))
         self.sizes = [node.size1_in(i) for i in range(node.n_in())]
-        self.output_sizes = [out.shape[0] for out in outputs]
+        self.output_sizes = [node.size1_out(i) for i in range(node.n_out())]
+
+
+def frame_functions(node: ca.Function) -> tuple[ca.Function, ca.Function]:
+    """The two SX functions ``CompiledFrame`` compiles (its docstring says what they are)."""
+    inputs = [ca.SX.sym(f"in{i}", node.size1_in(i)) for i in range(node.n_in())]
+    outputs = node(*inputs)
+    z, stacked = ca.vertcat(*inputs), ca.vertcat(*outputs)
+    multipliers = [ca.SX.sym(f"mu{i}", out.shape[0]) for i, out in enumerate(outputs)]
+    weight = ca.SX.sym("c")
+    lagrangian = sum(ca.dot(mu, out) for mu, out in zip(multipliers, outputs, strict=True))
+    lagrangian += weight * ca.sumsqr(outputs[-1])
+    jacobian = ca.Function("frame_jacobian", inputs, [ca.jacobian(stacked, z)])
+    hessian = ca.Function(
+        "frame_hessian", [*inputs, *multipliers, weight], [ca.triu(ca.hessian(lagrangian, z)[0])]
+    )
+    return jacobian, hessian
 
 
 def compile_functions(functions: list[ca.Function]) -> Path:

@@ -15,3 +15,12 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"development data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="module")  # one per module, as before: a test may change it
+def standing():
+    """The standing squat's first frame held for 60 frames (1.2 s)."""
+    from motion.io import load_motion
+    from tests.helpers import hold
+
+    return hold(load_motion("slow_squat"), 60)

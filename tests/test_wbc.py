@@ -17,11 +17,6 @@ from wbc.config import qp_config
 from wbc.controller import QPController
 
 
-@pytest.fixture(scope="module")
-def standing():
-    return hold(load_motion("slow_squat"), 60)
-
-
 def test_standing_contact_forces_carry_the_weight(standing):
     world, qp = World(), QPController()
     traj = rollout(qp, standing, world=world)

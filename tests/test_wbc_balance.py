@@ -11,14 +11,8 @@ from motion.io import load_motion
 from robot import support
 from sim.rollout import rollout
 from sim.world import World
-from tests.helpers import hold
 from wbc.config import qp_config
 from wbc.controller import QPController
-
-
-@pytest.fixture(scope="module")
-def standing():
-    return hold(load_motion("slow_squat"), 60)
 
 
 def test_joint_limit_bounds_brake_over_their_horizon():

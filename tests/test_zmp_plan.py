@@ -8,13 +8,7 @@ from motion.io import load_motion
 from robot import support
 from sim.rollout import rollout
 from sim.world import World
-from tests.helpers import hold
 from wbc.controller import QPController
-
-
-@pytest.fixture(scope="module")
-def standing():
-    return hold(load_motion("slow_squat"), 60)
 
 
 def test_zmp_preview_matrices_are_the_exact_pendulum():
