@@ -1,8 +1,9 @@
-"""The README's headline table is what the bench prints (slow: ``pytest -m slow``).
+"""The README's headline table, and the earlier students' table of ``docs/teacher.md``,
+are what the bench prints (slow: ``pytest -m slow``).
 
-Each row below is tracked on 3 seeds exactly as the README's bench commands do, and its
-ELR and E_mpbpe must equal the README's figures to the digits printed there. A change
-that moves a controller's numbers must regenerate the table, not leave it stale.
+Each row below is tracked on 3 seeds exactly as the bench commands above those tables do,
+and its ELR and E_mpbpe must equal the printed figures to their digits. A change that moves
+a controller's numbers must regenerate the table, not leave it stale.
 """
 
 from pathlib import Path
@@ -13,6 +14,7 @@ from benchmarks.track import track
 from motion.io import load_motion
 
 README = Path(__file__).resolve().parents[1] / "README.md"
+TABLES = (README, README.parent / "docs" / "teacher.md")
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "rl"
 
 # (motion, README controller cell prefix, controller spec)
@@ -111,18 +113,19 @@ ROWS = [
 
 
 def readme_row(motion: str, controller: str) -> tuple[float, float]:
-    """ELR and E_mpbpe of the README table's row."""
-    for line in README.read_text().splitlines():
+    """ELR and E_mpbpe of the row in the README's table (or, for an earlier student, in
+    ``docs/teacher.md``'s)."""
+    for line in (line for table in TABLES for line in table.read_text().splitlines()):
         cells = [c.strip() for c in line.strip("|").split("|")]
         if len(cells) == 7 and cells[0] == motion and cells[1].startswith(controller):
             elr = float(cells[3].strip("*"))
             mpbpe = float(cells[5].strip("*").split("±")[0])
             return elr, mpbpe
-    raise AssertionError(f"README has no row {motion} / {controller}")
+    raise AssertionError(f"neither table has a row {motion} / {controller}")
 
 
 def _digits(value: float, text: float) -> bool:
-    """``value`` printed with the README's precision (3 significant digits) gives ``text``."""
+    """``value`` printed with the tables' precision (3 significant digits) gives ``text``."""
     return float(f"{value:.3g}") == pytest.approx(text, abs=1e-9)
 
 
