@@ -65,6 +65,11 @@ ROWS = [
         "**taught by the QP, the recipe, seed 7**",
         "rl:{results}/teacher_horse_stance_rootxy_seed7/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, the recipe, the machine to itself**",
+        "rl:{results}/teacher_horse_stance_lone_seed5/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     (
         "Hooks_punch",
