@@ -81,6 +81,11 @@ ROWS = [
         "**taught by the QP, the recipe with `--alpha-max 0.1`**",
         "rl:{results}/teacher_hooks_alpha01_seed1/best.pt",
     ),
+    (
+        "Hooks_punch",
+        "**taught by the QP, the recipe, the machine to itself**",
+        "rl:{results}/teacher_hooks_lone_seed1/best.pt",
+    ),
     ("Hooks_punch", "`teacher`", "teacher"),
     (
         "Hooks_punch",
