@@ -13,16 +13,16 @@ speed-ups (docs/optimize.md says what share of an iteration they are).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from motion.optimize import OptimizeConfig
-from motion.optimize_compiled import CACHE_ENV, GCC_FLAGS, compile_functions, frame_functions
+from motion.optimize_compiled import GCC_FLAGS, compile_functions, frame_functions
 from motion.optimize_nlp import WindowNLP
 from robot.model import default_robot
 
@@ -51,9 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     weights = [rng.standard_normal(hessian.size1_in(i)) for i in range(node.n_in(), hessian.n_in())]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        os.environ[CACHE_ENV] = tmp  # a cache of its own: the compile is timed, never reused
-        start = time.perf_counter()
-        library = compile_functions([jacobian, hessian])
+        start = time.perf_counter()  # a cache of its own: the compile is timed, never reused
+        library = compile_functions([jacobian, hessian], cache=Path(tmp))
         compile_s = time.perf_counter() - start
         for function, inputs in ((hessian, [*x, *weights]), (jacobian, x)):
             compiled = ca.external(function.name(), str(library))

@@ -72,9 +72,9 @@ def frame_functions(node: ca.Function) -> tuple[ca.Function, ca.Function]:
     return jacobian, hessian
 
 
-def compile_functions(functions: list[ca.Function]) -> Path:
+def compile_functions(functions: list[ca.Function], cache: Path | None = None) -> Path:
     """A shared library of ``functions`` (casadi's C code generator, then gcc), from the
-    cache when the same source was compiled before."""
+    cache (``cache``, else ``cache_dir()``) when the same source was compiled before."""
     if shutil.which("gcc") is None:
         raise RuntimeError("compiled derivatives (--compiled) need gcc on the PATH; run without --compiled")
     with tempfile.TemporaryDirectory() as tmp:
@@ -84,7 +84,7 @@ def compile_functions(functions: list[ca.Function]) -> Path:
         generator.generate(tmp + "/")
         source = Path(tmp) / "frame.c"
         digest = hashlib.sha256(source.read_bytes() + " ".join(GCC_FLAGS).encode()).hexdigest()[:16]
-        library = cache_dir() / f"optimize-{digest}.so"
+        library = (cache or cache_dir()) / f"optimize-{digest}.so"
         if library.exists():
             return library
         library.parent.mkdir(parents=True, exist_ok=True)
