@@ -330,9 +330,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "import":
             motion = load_motion(args.src)
             if args.speed is not None:  # one resampling, to --fps or the clip's own rate
-                motion = dataclasses.replace(motion, fps=motion.fps * args.speed).resample(
-                    args.fps or motion.fps
-                )
+                motion = dataclasses.replace(
+                    motion, fps=motion.fps * args.speed, contact_wrench=None
+                ).resample(args.fps or motion.fps)
             elif args.fps:
                 motion = motion.resample(args.fps)
             if args.frames:

@@ -72,7 +72,7 @@ def correct_height(
     report = CorrectionReport(
         float(1000 * np.abs(shift).mean()), float(1000 * np.abs(shift).max()), len(frames)
     )
-    return replace(motion, root_pos=root), report
+    return replace(motion, root_pos=root, contact_wrench=None), report
 
 
 def add_transitions(
@@ -120,4 +120,5 @@ def add_transitions(
             [ones * motion.contact_mask[0], motion.contact_mask, ones * motion.contact_mask[-1]]
         ),
         meta={**motion.meta, "transition_frames": n},
+        contact_wrench=None,
     )

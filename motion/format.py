@@ -46,6 +46,10 @@ class RobotMotion:
     fps: frames per second (> 0); root_pos (T, 3) world pelvis position [m];
     root_quat (T, 4) pelvis orientation, **wxyz**, unit; dof_pos (T, num_dof) joint angles [rad]
     in ``joint_names`` order; contact_mask (T, 2) left/right foot contact in [0, 1].
+    contact_wrench (T, 2, 6) or None: per foot, the force [N] and the moment [N m] about the
+    foot frame's origin, both in world axes, that the floor exerts on it, where a trajectory
+    optimisation (``motion optimize``) planned them; None for a kinematic motion. Any edit
+    of the kinematics drops it (it would no longer balance them).
     """
 
     fps: float
@@ -56,6 +60,7 @@ class RobotMotion:
     joint_names: tuple[str, ...] = field(default_factory=lambda: load_robot_config().joint_names)
     name: str = "motion"
     meta: dict = field(default_factory=dict)
+    contact_wrench: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
@@ -96,12 +101,14 @@ class RobotMotion:
             root_quat=self.root_quat[s],
             dof_pos=self.dof_pos[s],
             contact_mask=self.contact_mask[s],
+            contact_wrench=None if self.contact_wrench is None else self.contact_wrench[s],
         )
 
     def resample(self, fps: float) -> RobotMotion:
         """The same motion at ``fps``: linear interpolation, slerp for the root rotation.
 
-        The new clip spans [0, duration]; the contact mask takes the nearest frame.
+        The new clip spans [0, duration]; the contact mask takes the nearest frame, the
+        contact wrench is interpolated linearly.
         """
         if fps <= 0:
             raise ValueError(f"fps must be > 0, got {fps}")
@@ -114,7 +121,7 @@ class RobotMotion:
         a = t - i0
 
         def lerp(x: np.ndarray) -> np.ndarray:
-            return x[i0] + (x[i1] - x[i0]) * a[:, None]
+            return x[i0] + (x[i1] - x[i0]) * a.reshape(-1, *(1,) * (x.ndim - 1))
 
         nearest = np.clip(np.rint(t).astype(int), 0, self.num_frames - 1)
         return replace(
@@ -124,6 +131,7 @@ class RobotMotion:
             root_quat=rotations.slerp(self.root_quat[i0], self.root_quat[i1], a),
             dof_pos=lerp(self.dof_pos),
             contact_mask=self.contact_mask[nearest].copy(),
+            contact_wrench=None if self.contact_wrench is None else lerp(self.contact_wrench),
         )
 
     def save(self, path: str | Path) -> Path:
@@ -140,6 +148,7 @@ class RobotMotion:
             joint_names=np.array(self.joint_names, dtype=str),
             name=np.array(self.name, dtype=str),
             meta=np.array(json.dumps(self.meta), dtype=str),
+            **({} if self.contact_wrench is None else {"contact_wrench": self.contact_wrench}),
         )
         return path
 
@@ -172,6 +181,7 @@ class RobotMotion:
             joint_names=names,
             name=str(arrays["name"]) if "name" in arrays else path.stem,
             meta=json.loads(str(arrays["meta"])) if "meta" in arrays else {},
+            contact_wrench=arrays["contact_wrench"].astype(float) if "contact_wrench" in arrays else None,
         )
         return motion.validate(str(path))
 
@@ -217,6 +227,15 @@ def validate_motion(m: RobotMotion, source: str = "<RobotMotion>") -> None:
         bad = ~np.isfinite(value)
         if bad.any():
             fail(key, f"frame {_first_bad_frame(bad)}: non-finite value")
+    if m.contact_wrench is not None:
+        if np.shape(m.contact_wrench) != (n, 2, 6):
+            fail(
+                "contact_wrench",
+                f"must have shape {(n, 2, 6)} (T={n} frames), got {np.shape(m.contact_wrench)}",
+            )
+        bad = ~np.isfinite(m.contact_wrench)
+        if bad.any():
+            fail("contact_wrench", f"frame {_first_bad_frame(bad)}: non-finite value")
     norm_error = np.abs(np.linalg.norm(m.root_quat, axis=1) - 1.0)
     if (norm_error > QUAT_NORM_TOL).any():
         frame = int(np.argmax(norm_error > QUAT_NORM_TOL))

@@ -299,9 +299,16 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         dof_pos=solved[:, 7:].copy(),
         contact_mask=stance.astype(float),
     )
+    corner_forces = forces.reshape(n, len(problem.feet), CORNERS, 3)
+    pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, problem.feet)
+    corners = np.stack(
+        [support.world_corners(problem.corners[i], pos[:, i], rot[:, i]) for i in range(len(problem.feet))],
+        axis=1,
+    )
+    out.contact_wrench = support.corner_wrench(corners, pos, corner_forces)  # what a controller can follow
     report = summarise(robot, problem.feet, problem.corners, ref, out, forces, stance, windows, source)
     report.kept_down_flights = [list(run) for run in kept_down]
     # a controller may take this motion's steps as they are (wbc.schedule: no swing skipping)
     out.meta = {**ref.meta, "dynamically_feasible": report.feasible}
     report.seconds = time.perf_counter() - started
-    return out, forces.reshape(n, len(problem.feet), CORNERS, 3), report
+    return out, corner_forces, report

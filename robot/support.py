@@ -196,3 +196,22 @@ def sole_points(robot: RobotModel | None = None, margin: float = 0.0) -> dict[st
                 [[cx + sx * hx, cy + sy * hy, cz - hz] for sx in (1, -1) for sy in (1, -1)]
             )
     return out
+
+
+def wrench_map(corners: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(6, 3K): the force and the moment about ``origin`` (3,) of forces at the world
+    points ``corners`` (K, 3), stacked corner by corner as ``(f_x, f_y, f_z)``; world axes."""
+    arms = np.asarray(corners, dtype=float) - origin
+    out = np.zeros((6, 3 * len(arms)))
+    for c, (x, y, z) in enumerate(arms):
+        out[:3, 3 * c : 3 * c + 3] = np.eye(3)
+        out[3:, 3 * c : 3 * c + 3] = ((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0))  # r x f
+    return out
+
+
+def corner_wrench(corners: np.ndarray, origin: np.ndarray, forces: np.ndarray) -> np.ndarray:
+    """The (..., 6) force and moment about ``origin`` (..., 3) of the ``forces`` (..., K, 3)
+    at world ``corners`` (..., K, 3), leading axes (time, feet) allowed: ``wrench_map``'s
+    product, vectorised."""
+    moment = np.cross(corners - origin[..., None, :], forces).sum(axis=-2)
+    return np.concatenate([forces.sum(axis=-2), moment], axis=-1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -85,10 +86,24 @@ def test_npz_round_trip_lossless(tmp_path):
     assert_same(back, load_motion(str(p2)))
 
 
+def test_a_planned_contact_wrench_survives_the_file_slicing_and_resampling(tmp_path):
+    m = make_motion()
+    wrench = np.random.default_rng(0).normal(size=(m.num_frames, 2, 6))
+    planned = replace(m, contact_wrench=wrench)
+    back = load_motion(save_motion(planned, tmp_path / "planned.npz"))
+    np.testing.assert_array_equal(back.contact_wrench, wrench)
+    np.testing.assert_array_equal(back.slice(3, 9).contact_wrench, wrench[3:9])
+    half = back.resample(back.fps / 2)  # every second frame: the samples themselves
+    np.testing.assert_allclose(half.contact_wrench, wrench[::2][: half.num_frames])
+    assert load_motion(save_motion(m, tmp_path / "kinematic.npz")).contact_wrench is None
+
+
 @pytest.mark.parametrize(
     "override, expected",
     [
         ("nan", ["dof_pos", "frame 5", "non-finite"]),
+        ("wrench_nan", ["contact_wrench", "frame 6", "non-finite"]),
+        ("wrench_shape", ["contact_wrench", "shape"]),
         ("shape", ["root_pos", "shape"]),
         ("quat", ["root_quat", "frame 7", "norm"]),
         ("fps0", ["fps", "> 0"]),
@@ -112,6 +127,10 @@ def test_npz_bad_inputs_name_file_field_frame(tmp_path, override, expected):
         kw = {"fps": np.float64(0.0)}
     elif override == "fpsneg":
         kw = {"fps": np.float64(-30.0)}
+    elif override.startswith("wrench"):
+        wrench = np.zeros((m.num_frames, 2, 6))
+        wrench[6, 1, 4] = np.nan
+        kw = {"contact_wrench": wrench if override == "wrench_nan" else wrench[:, :, :3]}
     else:
         dof = m.dof_pos.copy()
         dof[4, 3] = CFG.dof_upper[3] + 0.01

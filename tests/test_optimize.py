@@ -7,6 +7,7 @@ Short clips (0.4 s at 50 Hz, one window) keep each solve to seconds.
 from dataclasses import replace
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from motion.feasibility import check_feasibility
@@ -57,6 +58,23 @@ def test_a_feasible_clip_comes_back_itself_and_obeys_mujocos_dynamics(squat, rob
     assert (forces[..., 2] >= -1e-6).all()
     tangential = np.linalg.norm(forces[..., :2], axis=-1)
     assert (tangential <= CONFIG.mu * forces[..., 2] + 1e-6).all()  # inside the cone, not the pyramid
+    # the wrench the motion carries for a controller: a slow squat is quasi-static, so the
+    # feet's wrenches carried to the CoM are the weight and no moment
+    inner = slice(1, -1)  # the frames whose forces act in the dynamics
+    feet = robot.config.feet_bodies
+    origins, _ = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, feet)
+    data = robot.model.createData()
+    com = np.array([
+        pin.centerOfMass(robot.model, data, robot.configuration(*frame))
+        for frame in zip(out.root_pos, out.root_quat, out.dof_pos, strict=True)
+    ])  # fmt: skip
+    wrench = out.contact_wrench
+    net_force = wrench[:, :, :3].sum(axis=1)
+    net_moment = (wrench[:, :, 3:] + np.cross(origins - com[:, None], wrench[:, :, :3])).sum(axis=1)
+    np.testing.assert_allclose(
+        net_force[inner], np.tile([0.0, 0.0, weight], (out.num_frames - 2, 1)), atol=0.01 * weight
+    )
+    assert np.abs(net_moment[inner]).max() < 1.0
 
 
 def test_a_floating_sliding_stance_comes_back_on_the_floor_and_still(squat, robot):

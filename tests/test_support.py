@@ -79,3 +79,27 @@ def test_scalar_support_geometry_is_the_array_formula_bit_for_bit():
             got_normals, got_offsets = support.halfplanes(hull)
             np.testing.assert_array_equal(got_normals, normals)
             np.testing.assert_array_equal(got_offsets, np.einsum("ij,ij->i", normals, hull))
+
+
+def test_the_corner_forces_wrench_is_their_total_force_and_moment():
+    """``wrench_map`` and its vectorised ``corner_wrench`` give the same wrench; equal
+    normal forces at a square's corners act as their sum at its centre; a couple of
+    opposite horizontal forces has no net force and the moment of the couple."""
+    rng = np.random.default_rng(1)
+    corners, origin, forces = rng.normal(size=(4, 3)), rng.normal(size=3), rng.normal(size=(4, 3))
+    np.testing.assert_allclose(
+        support.wrench_map(corners, origin) @ forces.ravel(), support.corner_wrench(corners, origin, forces)
+    )
+    square = np.array([[0.1, 0.05, 0.0], [0.1, -0.05, 0.0], [-0.1, 0.05, 0.0], [-0.1, -0.05, 0.0]])
+    centre = np.array([0.0, 0.0, 0.04])  # a frame 4 cm above the sole
+    down = np.tile([0.0, 0.0, 50.0], (4, 1))
+    np.testing.assert_allclose(support.corner_wrench(square, centre, down), [0, 0, 200, 0, 0, 0], atol=1e-12)
+    couple = np.zeros((4, 3))
+    couple[0, 1], couple[2, 1] = 10.0, -10.0  # +y at the front, -y at the back: a yaw moment
+    np.testing.assert_allclose(
+        support.corner_wrench(square, centre, couple), [0, 0, 0, 0, 0, 2.0], atol=1e-12
+    )
+    stacked = support.corner_wrench(
+        np.stack([square, corners]), np.stack([centre, origin]), np.stack([down, forces])
+    )
+    np.testing.assert_allclose(stacked[1], support.corner_wrench(corners, origin, forces))

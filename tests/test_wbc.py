@@ -250,3 +250,59 @@ def test_joint_limit_bounds_are_dropped_before_friction_and_torque(standing, mon
     assert forces[:, 2].sum() == pytest.approx(qp.robot.mass * 9.81, rel=0.05)
     assert np.isfinite(command.tau).all()
     assert (np.abs(qp.last_tau_unclipped) <= qp.effort + 1e-3).all()
+
+
+def _planned_wrench(robot, motion, left_share: float) -> tuple[np.ndarray, np.ndarray]:
+    """A static contact wrench (T, 2, 6) for ``motion``'s first pose and its centres of
+    pressure (2, 2): the weight split ``left_share`` : ``1 - left_share`` between the feet,
+    both centres of pressure moved by the same offset so that the net one lies under the
+    CoM (the body stays at rest)."""
+    import pinocchio as pin
+
+    from robot import support
+
+    feet = robot.config.feet_bodies
+    pos, rot = robot.body_poses(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0], feet)
+    soles = support.sole_points(robot)
+    centres = np.array(
+        [support.world_corners(soles[b], pos[i], rot[i]).mean(axis=0) for i, b in enumerate(feet)]
+    )
+    q = robot.configuration(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0])
+    com = pin.centerOfMass(robot.model, robot.model.createData(), q)
+    shares = np.array([left_share, 1.0 - left_share])
+    offset = com[:2] - shares @ centres[:, :2]
+    weight = robot.mass * 9.81
+    wrench = np.zeros((2, 6))
+    cops = centres + [offset[0], offset[1], 0.0]
+    for i in range(2):
+        force = np.array([0.0, 0.0, shares[i] * weight])
+        wrench[i] = np.concatenate([force, np.cross(cops[i] - pos[i], force)])
+    return np.repeat(wrench[None], motion.num_frames, axis=0), cops[:, :2]
+
+
+def _foot_loads(qp) -> tuple[np.ndarray, np.ndarray]:
+    """The QP's last normal force per foot and each foot's centre of pressure (x, y)."""
+    fz = qp.last_forces[:, :, 2]
+    corners = [qp.feet.corner_positions(qp.last_dyn, i)[:, :2] for i in range(len(qp.feet))]
+    cops = np.array([fz[i] @ corners[i] / fz[i].sum() for i in range(len(qp.feet))])
+    return fz.sum(axis=1), cops
+
+
+def test_a_planned_contact_wrench_sets_how_the_feet_share_the_weight(standing):
+    """Double support leaves the split of the weight between the feet to the QP; a motion
+    that carries its planned wrench (``motion optimize``) decides it: 60 % on the left foot
+    with both centres of pressure where the plan puts them. Without the wrench cost the
+    same stand splits the weight otherwise (checked, so the test can fail)."""
+    robot = QPController().robot
+    wrench, planned_cops = _planned_wrench(robot, standing, 0.6)
+    planned = replace(standing, contact_wrench=wrench)
+    weight = robot.mass * 9.81
+    qp = QPController(qp_config(wrench_weight=1000.0))
+    assert not rollout(qp, planned).fell
+    loads, cops = _foot_loads(qp)
+    assert loads[0] / weight == pytest.approx(0.6, abs=0.02)
+    assert loads.sum() == pytest.approx(weight, rel=0.01)
+    np.testing.assert_allclose(cops, planned_cops, atol=0.005)
+    free = QPController()
+    rollout(free, planned)
+    assert abs(_foot_loads(free)[0][0] / weight - 0.6) > 0.04

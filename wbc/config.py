@@ -117,6 +117,10 @@ class TaskConfig:
     swing_weight: float = 20.0
     swing_kp: float = 300.0
     impedance_scale: float = 0.5  # joint PD around the predicted state, times the config gains
+    # a motion that carries its planned contact wrench (``motion optimize``): each standing
+    # foot's corner forces are drawn towards it, at this weight on the wrench error in units
+    # of the robot's weight (the moment's on a 0.1 m arm); 0: the forces are free
+    wrench_weight: float = field(default=0.0, metadata=LATER)
 
 
 @dataclass

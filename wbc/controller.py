@@ -101,7 +101,9 @@ class QPController:
         levels = self.schedule.levels(state, k, dyn)
         self.last_levels, self.last_dyn = levels, dyn
         self.tasks.update(k, levels, dyn, self.balance, self.schedule.stance, self.schedule.stepping)
-        problem = self.qp.assemble(dyn, self.tasks.all, levels, self.dt)
+        wrench = None if self.ref.wrench is None else self.ref.wrench[min(k, len(self.ref.wrench) - 1)]
+        self._wrench = wrench
+        problem = self.qp.assemble(dyn, self.tasks.all, levels, self.dt, wrench=wrench)
         t2 = time.perf_counter()
         result = self.solver.solve(problem)
         t3 = time.perf_counter()
@@ -142,7 +144,9 @@ class QPController:
             for relaxation in ("no_joint_limits", "relaxed"):
                 self.solver.reset_warm_start()
                 result = self.solver.solve(
-                    self.qp.assemble(dyn, self.tasks.all, levels, self.dt, relaxation=relaxation)
+                    self.qp.assemble(
+                        dyn, self.tasks.all, levels, self.dt, relaxation=relaxation, wrench=self._wrench
+                    )
                 )
                 if result.ok:
                     self.stats[f"fallback_{relaxation}"] += 1

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot import support
+from robot.config import GRAVITY
 from robot.model import RobotModel, as_slice
 from wbc import constraints as cons
 from wbc.config import QPConfig
@@ -206,6 +208,12 @@ class WholeBodyQP:
         self.problem.H[diag_f, diag_f] = config.solver.force_regularisation
         tangential = diag_f[(diag_f - self.nv) % 3 != 2]
         self.problem.H[tangential, tangential] += config.solver.tangential_force_weight
+        self._H_ff_constant = self.problem.H[self.nv :, self.nv :].copy()
+        self._wrench_written = False
+        # the planned-wrench cost per foot: force in units of the robot's weight, moment in
+        # units of its weight on a 0.1 m arm
+        weight = robot.mass * GRAVITY
+        self._wrench_scale = config.tasks.wrench_weight / np.repeat([weight, 0.1 * weight], 3) ** 2
         self._H_qq = self.problem.H[: self.nv, : self.nv]  # views the assembly writes into
         self._H_qq_diagonal = self.problem.H.reshape(-1)[:: self.n + 1][: self.nv]
         self._g_q = self.problem.g[: self.nv]
@@ -213,11 +221,19 @@ class WholeBodyQP:
         self.effort = robot.config.effort_limit
 
     def assemble(
-        self, dyn: DynamicsState, tasks: list[Task], levels: np.ndarray, dt: float, relaxation: str = ""
+        self,
+        dyn: DynamicsState,
+        tasks: list[Task],
+        levels: np.ndarray,
+        dt: float,
+        relaxation: str = "",
+        wrench: np.ndarray | None = None,
     ) -> QPProblem:
         """The QP at ``dyn`` with force bounds ``levels`` per foot; ``relaxation``
         "no_joint_limits" drops the joint-limit acceleration bounds, "relaxed" also the
-        torque limits and friction pyramids."""
+        torque limits and friction pyramids. ``wrench`` (feet, 6): a planned force and
+        moment about each foot frame's origin (world axes) that a standing foot's corner
+        forces are drawn towards (``TaskConfig.wrench_weight``)."""
         p, nv, feet = self.problem, self.nv, self.feet
         solver, contacts = self.config.solver, self.config.contacts
         relaxed = relaxation == "relaxed"
@@ -253,6 +269,10 @@ class WholeBodyQP:
             p.A[rows_i, :nv] = dyn.frame_jacobian(frame_id)
             p.b[rows_i] = -dyn.frame_drift(frame_id) - contacts.contact_kd * dyn.frame_velocity(frame_id)
         p.A[:6, nv:] = -jc_all[:, :6].T
+        if wrench is not None and self._wrench_scale.any():
+            self._wrench_cost(dyn, levels, wrench)
+        elif self._wrench_written:  # the last step's wrench cost out again
+            p.H[nv:, nv:], p.g[nv:], self._wrench_written = self._H_ff_constant, 0.0, False
 
         # bounds: joint accelerations from position/velocity limits; corner forces
         idx_v = self.jv
@@ -286,6 +306,22 @@ class WholeBodyQP:
         p.l[t_rows] = -INF if relaxed else -self.effort - nle[idx_v]
         p.u[t_rows] = INF if relaxed else self.effort - nle[idx_v]
         return p
+
+    def _wrench_cost(self, dyn: DynamicsState, levels: np.ndarray, wrench: np.ndarray) -> None:
+        """``sum_i |W_i f_i - w_i|^2_D`` over the standing feet, ``W_i`` the corner forces'
+        wrench about the foot frame's origin, written into the force block of H and g."""
+        p, nv, per_foot = self.problem, self.nv, cons.CORNERS_PER_FOOT * 3
+        p.H[nv:, nv:] = self._H_ff_constant
+        p.g[nv:] = 0.0
+        self._wrench_written = True
+        for i, frame_id in enumerate(self.feet.frames):
+            if levels[i] <= 0.0:
+                continue
+            W = support.wrench_map(self.feet.corner_positions(dyn, i), dyn.frame_position(frame_id))
+            WD = W.T * self._wrench_scale
+            cols = slice(nv + per_foot * i, nv + per_foot * (i + 1))
+            p.H[cols, cols] += WD @ W
+            p.g[cols] = -WD @ wrench[i]
 
     def torque(self, dyn: DynamicsState, qdd: np.ndarray, forces: np.ndarray) -> np.ndarray:
         """The joint torques (unclipped) that realise ``qdd`` with corner ``forces`` at the

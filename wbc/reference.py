@@ -24,6 +24,7 @@ class Reference:
     com_vel: np.ndarray
     com_acc: np.ndarray
     frames: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    wrench: np.ndarray | None = None  # (T, feet, 6): the motion's planned contact wrench, if any
 
     def relative(self, frame: int, anchor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position of ``frame`` in ``anchor``'s axes and its two derivatives, (T, 3) each."""
@@ -55,4 +56,5 @@ def reference_from_motion(robot: RobotModel, motion: RobotMotion, frame_ids: lis
             fac[t] = pin.getFrameClassicalAcceleration(model, data, f, lwa).vector
         pin.centerOfMass(model, data, qs[t], vs[t], acc[t])
         com[t], com_vel[t], com_acc[t] = data.com[0], data.vcom[0], data.acom[0]
-    return Reference(qs, vs, acc, com, com_vel, com_acc, frames)
+    wrench = None if motion.contact_wrench is None else motion.contact_wrench.copy()
+    return Reference(qs, vs, acc, com, com_vel, com_acc, frames, wrench)
