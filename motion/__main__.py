@@ -23,6 +23,10 @@ def info(motion: RobotMotion, source: str) -> str:
         f"xy travel {np.linalg.norm(motion.root_pos[-1, :2] - motion.root_pos[0, :2]):.3f} m",
         f"  contact (left, right): {motion.contact_mask.mean(axis=0).round(3).tolist()} of frames",
         f"  peak joint speed {np.abs(motion.dof_vel).max():.2f} rad/s",
+        "  planned contact wrench: -"
+        if motion.contact_wrench is None
+        else f"  planned contact wrench: yes, total normal force {motion.contact_wrench[:, :, 2].sum(axis=1).min():.0f}"
+        f" .. {motion.contact_wrench[:, :, 2].sum(axis=1).max():.0f} N",
         "  joint                          min      max    limit",
     ]
     for j, name in enumerate(cfg.joint_names):

@@ -277,7 +277,11 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                     window_clearance(stance, window_stance, start, config.swing_clearance),
                 )
         commit = stop if stop == n else min(start + step, n)
-        solved[start:stop], forces[start:stop] = q, f
+        solved[start:stop] = q
+        # a window's first frame is not in its dynamics (its forces are free there): after the
+        # first window, that frame keeps the previous window's forces, which balance it
+        first = 0 if start == 0 else 1
+        forces[start + first : stop] = f[first:]
         stance[start:commit] = window_stance[: commit - start]
         windows.append(WindowReport(
             start=start, stop=stop, status=info["status"], success=info["success"], iterations=info["iterations"],
@@ -299,6 +303,8 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         dof_pos=solved[:, 7:].copy(),
         contact_mask=stance.astype(float),
     )
+    if n > 2:  # the clip's own first and last frames are in no window's dynamics: their neighbours'
+        forces[0], forces[-1] = forces[1], forces[-2]
     corner_forces = forces.reshape(n, len(problem.feet), CORNERS, 3)
     pos, rot = robot.body_poses(out.root_pos, out.root_quat, out.dof_pos, problem.feet)
     corners = np.stack(

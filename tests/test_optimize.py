@@ -77,6 +77,20 @@ def test_a_feasible_clip_comes_back_itself_and_obeys_mujocos_dynamics(squat, rob
     assert np.abs(net_moment[inner]).max() < 1.0
 
 
+def test_the_forces_written_balance_every_frame_across_the_windows(robot):
+    """30 frames in two windows (0-19 and 15-29): the second window's first frame is not in
+    its own dynamics, so its forces there are free; the forces written at that frame are the
+    first window's, which balance it. MuJoCo's inverse dynamics with the written forces
+    leaves every interior frame's root rows at zero, the window boundary included."""
+    clip = load_motion("slow_squat").resample(50).slice(0, 30)
+    out, forces, report = optimize(clip, UNEXPANDED)
+    assert [(w.start, w.stop) for w in report.windows] == [(0, 20), (15, 30)]
+    root, _ = inverse_dynamics(out, forces, _soles(robot, UNEXPANDED))
+    assert np.abs(root).max() < 1e-6
+    total = out.contact_wrench[:, :, 2].sum(axis=1)  # the clip's own ends take their neighbours'
+    assert total[0] == total[1] and total[-1] == total[-2]
+
+
 def test_a_floating_sliding_stance_comes_back_on_the_floor_and_still(squat, robot):
     """The squat lifted 3 cm and drifting 5 cm forward: the reference's feet hover and
     slide while its mask says they stand. The optimum puts every sole corner on the floor
