@@ -75,6 +75,7 @@ class QPController:
         self.last_tau_unclipped = np.zeros(qp.num_dof)
         self.last_levels = np.zeros(len(self.feet))
         self.last_dyn: DynamicsState | None = None
+        self._wrench: np.ndarray | None = None  # this step's planned contact wrench, if the motion has one
 
     def reset(self, motion: RobotMotion, state: State, start_frame: int = 0) -> None:
         """Start tracking ``motion`` at ``start_frame`` (``act``'s ``t`` stays the clip time).
