@@ -3,7 +3,9 @@
 ``kungfubot motion optimize SRC --out OUT.npz [--report R.json] [--window S]``. A
 whole-body trajectory optimisation over the clip (50 Hz), solved by IPOPT (through
 casadi, exact derivatives by its AD) in overlapping windows, each warm-started from the
-reference and continuing from the previous window's last two frames:
+reference and continuing from the previous window's last two frames (after a window that did
+not converge, the next starts afresh from the reference, so that each window's verdict is
+about its own frames):
 
 * variables per frame: the configuration (root position, quaternion, 23 joints) and the
   world-frame forces at the sole corners of each foot scheduled down; velocities and
@@ -254,10 +256,14 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         if stop - start < 4:
             break
         window_stance = stance[start:stop].copy()
-        fixed = solved[start : start + 2] if start > 0 else None
+        # after a window that failed, start afresh from the reference: held to a solution that
+        # is not one, the next window would fail for its predecessor's frames, not its own
+        free_start = start == 0 or not windows[-1].success
+        fixed = None if free_start else solved[start : start + 2]
+        guess = ref_q[start:stop] if free_start else solved[start:stop]
         clock = time.perf_counter()
         q, f, info = _solve_window(
-            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, solved[start:stop],
+            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, guess,
             window_clearance(stance, window_stance, start, config.swing_clearance),
         )  # fmt: skip
         retimed: list = []
@@ -273,7 +279,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                     ref_bodies[start:stop],
                     window_stance,
                     fixed,
-                    solved[start:stop],
+                    guess,
                     window_clearance(stance, window_stance, start, config.swing_clearance),
                 )
         commit = stop if stop == n else min(start + step, n)
@@ -285,6 +291,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         stance[start:commit] = window_stance[: commit - start]
         windows.append(WindowReport(
             start=start, stop=stop, status=info["status"], success=info["success"], iterations=info["iterations"],
+            free_start=start > 0 and free_start,
             seconds=time.perf_counter() - clock, retimed_swings=[(int(a), start + int(b), start + int(c)) for a, b, c in retimed],
             max_root_residual=info["root_residual"], peak_torque_ratio=info["torque_ratio"],
         ))  # fmt: skip

@@ -23,6 +23,9 @@ class WindowReport:
     max_root_residual: float = 0.0  # [N or N m], largest of the six unactuated rows
     peak_torque_ratio: float = 0.0
     min_zmp_margin_mm: float = 0.0  # the forces' centre of pressure inside the stance corners (>0)
+    # not held to the previous window's frames (that window did not converge): solved from the
+    # reference alone, its verdict is about its own frames
+    free_start: bool = False
 
 
 @dataclass

@@ -278,3 +278,44 @@ def test_compiled_dynamics_derivatives_are_casadis_own_and_give_the_same_plan(
     assert report.feasible
     assert np.abs(plan.root_pos - reference_plan.root_pos).max() < 1e-8
     assert np.abs(plan.dof_pos - reference_plan.dof_pos).max() < 1e-8
+
+
+def test_a_window_after_one_that_failed_starts_afresh_from_the_reference(monkeypatch):
+    """Three windows (0-19, 15-34, 30-44), the middle one failing. The window after it is
+    neither held to the failed solution's frames nor warm-started from them, but solved from
+    the reference alone (a verdict about its own frames), and says so; the one after a
+    converged window continues from it. The solver is replaced by a stand-in that records
+    what each window was given (the chaining is what is tested, not IPOPT)."""
+    import motion.optimize as opt
+
+    clip = load_motion("slow_squat").resample(50).slice(0, 45)
+    ref_q = opt.configurations(default_robot(), clip)
+    calls = []
+
+    def stand_in(problem, ref_q_w, ref_bodies, stance, fixed, guess, clearance):
+        start = len(calls) * 15
+        calls.append((start, None if fixed is None else fixed.copy(), guess.copy()))
+        failed = start == 15
+        q = guess + (1.0 if failed else 1e-3)  # a failed solution far from anything feasible
+        forces = np.zeros((len(guess), 3 * 4 * len(problem.feet)))
+        info = {"status": "Infeasible_Problem_Detected" if failed else "Solve_Succeeded",
+                "success": not failed, "iterations": 1, "root_residual": 0.0, "torque_ratio": 0.0}  # fmt: skip
+        return q, forces, info
+
+    monkeypatch.setattr(opt, "_solve_window", stand_in)
+    _, _, report = opt.optimize(clip, UNEXPANDED)
+    assert [(w.start, w.stop, w.success) for w in report.windows] == [
+        (0, 20, True),
+        (15, 35, False),
+        (30, 45, True),
+    ]
+    (_, fixed0, _), (_, fixed1, guess1), (_, fixed2, guess2) = calls
+    assert fixed0 is None
+    # after the converged first window: held to its frames 15-16, warm-started from its solution
+    np.testing.assert_allclose(fixed1, ref_q[15:17] + 1e-3)
+    np.testing.assert_allclose(guess1[:5], ref_q[15:20] + 1e-3)
+    # after the failed second window: free, from the reference
+    assert fixed2 is None
+    np.testing.assert_allclose(guess2, ref_q[30:45])
+    assert [w.free_start for w in report.windows] == [False, False, True]
+    assert not report.feasible and report.failed_frames == [[15, 35]]
