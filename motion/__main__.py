@@ -150,6 +150,7 @@ def _optimize(args) -> int:
     for w in report.windows:
         retimed = f", re-timed swings {w.retimed_swings}" if w.retimed_swings else ""
         retimed += ", started from the reference (the window before failed)" if w.free_start else ""
+        retimed += ", solved as one with the window before it" if w.merged else ""
         print(
             f"  frames {w.start:4d}-{w.stop:4d}: {w.status} after {w.iterations} iterations, {w.seconds:.1f} s; "
             f"root residual {w.max_root_residual:.1e}, peak torque {w.peak_torque_ratio:.2f} of the limit, "

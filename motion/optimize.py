@@ -3,9 +3,10 @@
 ``kungfubot motion optimize SRC --out OUT.npz [--report R.json] [--window S]``. A
 whole-body trajectory optimisation over the clip (50 Hz), solved by IPOPT (through
 casadi, exact derivatives by its AD) in overlapping windows, each warm-started from the
-reference and continuing from the previous window's last two frames (after a window that did
-not converge, the next starts afresh from the reference, so that each window's verdict is
-about its own frames):
+reference and continuing from the previous window's last two frames. A window that does not
+converge so is solved again as one with the window before it, from where that one began (the
+state it inherited may be one it cannot recover from); after a window that still fails, the
+next starts afresh from the reference, so that each window's verdict is about its own frames:
 
 * variables per frame: the configuration (root position, quaternion, 23 joints) and the
   world-frame forces at the sole corners of each foot scheduled down; velocities and
@@ -283,6 +284,27 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                     window_clearance(stance, window_stance, start, config.swing_clearance),
                 )
         commit = stop if stop == n else min(start + step, n)
+        merged, retimed_frames = False, [(int(a), start + int(b), start + int(c)) for a, b, c in retimed]
+        seconds = 0.0
+        if not info["success"] and not free_start and not windows[-1].merged:
+            # held to the previous window's last frames, this one may have inherited a state it
+            # cannot recover from: solve both windows as one, from where the previous one began
+            previous = windows[-1]
+            held = (
+                None
+                if previous.start == 0 or previous.free_start
+                else solved[previous.start : previous.start + 2]
+            )
+            span_stance = stance[previous.start : stop].copy()  # the swings as scheduled, none re-timed
+            q_m, f_m, info_m = _solve_window(
+                problem, ref_q[previous.start : stop], ref_bodies[previous.start : stop], span_stance, held,
+                solved[previous.start : stop], window_clearance(stance, span_stance, previous.start, config.swing_clearance),
+            )  # fmt: skip
+            if info_m["success"]:  # the previous window's report gives way to the pair's
+                merged, free_start, seconds = True, previous.free_start, previous.seconds
+                retimed_frames = previous.retimed_swings
+                windows.pop()
+                start, window_stance, q, f, info = previous.start, span_stance, q_m, f_m, info_m
         solved[start:stop] = q
         # a window's first frame is not in its dynamics (its forces are free there): after the
         # first window, that frame keeps the previous window's forces, which balance it
@@ -291,8 +313,8 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         stance[start:commit] = window_stance[: commit - start]
         windows.append(WindowReport(
             start=start, stop=stop, status=info["status"], success=info["success"], iterations=info["iterations"],
-            free_start=start > 0 and free_start,
-            seconds=time.perf_counter() - clock, retimed_swings=[(int(a), start + int(b), start + int(c)) for a, b, c in retimed],
+            free_start=start > 0 and free_start, merged=merged,
+            seconds=seconds + time.perf_counter() - clock, retimed_swings=retimed_frames,
             max_root_residual=info["root_residual"], peak_torque_ratio=info["torque_ratio"],
         ))  # fmt: skip
         if bar is not None:

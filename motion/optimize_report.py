@@ -26,6 +26,9 @@ class WindowReport:
     # not held to the previous window's frames (that window did not converge): solved from the
     # reference alone, its verdict is about its own frames
     free_start: bool = False
+    # solved as one with the window before it, from where that one began: held to that
+    # window's last frames, this one alone did not converge
+    merged: bool = False
 
 
 @dataclass

@@ -280,42 +280,80 @@ def test_compiled_dynamics_derivatives_are_casadis_own_and_give_the_same_plan(
     assert np.abs(plan.dof_pos - reference_plan.dof_pos).max() < 1e-8
 
 
+def _stand_in_solver(ref_q, fails, calls):
+    """A stand-in for ``_solve_window`` that records each window's span, held frames and warm
+    start, and fails where ``fails(start, stop, held)``; a solution is its warm start moved by
+    1e-3 (1.0 where it failed: nothing feasible)."""
+
+    def solve(problem, ref_q_w, ref_bodies, stance, fixed, guess, clearance):
+        start = next(s for s in range(len(ref_q)) if np.array_equal(ref_q[s : s + len(ref_q_w)], ref_q_w))
+        stop = start + len(ref_q_w)
+        held = None if fixed is None else fixed.copy()
+        calls.append((start, stop, held, guess.copy()))
+        failed = fails(start, stop, held)
+        forces = np.zeros((len(guess), 3 * 4 * len(problem.feet)))
+        info = {"status": "Infeasible_Problem_Detected" if failed else "Solve_Succeeded", "success": not failed,
+                "iterations": 1, "root_residual": 0.0, "torque_ratio": 0.0}  # fmt: skip
+        return guess + (1.0 if failed else 1e-3), forces, info
+
+    return solve
+
+
 def test_a_window_after_one_that_failed_starts_afresh_from_the_reference(monkeypatch):
-    """Three windows (0-19, 15-34, 30-44), the middle one failing. The window after it is
-    neither held to the failed solution's frames nor warm-started from them, but solved from
-    the reference alone (a verdict about its own frames), and says so; the one after a
-    converged window continues from it. The solver is replaced by a stand-in that records
-    what each window was given (the chaining is what is tested, not IPOPT)."""
+    """Three windows (0-19, 15-34, 30-44), every solve that covers frame 25 failing (the
+    middle window, and the middle window solved as one with the first). The window after
+    them is neither held to the failed solution's frames nor warm-started from them, but
+    solved from the reference alone (a verdict about its own frames), and says so; the one
+    after a converged window continues from it. The solver is a stand-in that records what
+    each window was given: the chaining is what is tested, not IPOPT."""
     import motion.optimize as opt
 
     clip = load_motion("slow_squat").resample(50).slice(0, 45)
     ref_q = opt.configurations(default_robot(), clip)
     calls = []
-
-    def stand_in(problem, ref_q_w, ref_bodies, stance, fixed, guess, clearance):
-        start = len(calls) * 15
-        calls.append((start, None if fixed is None else fixed.copy(), guess.copy()))
-        failed = start == 15
-        q = guess + (1.0 if failed else 1e-3)  # a failed solution far from anything feasible
-        forces = np.zeros((len(guess), 3 * 4 * len(problem.feet)))
-        info = {"status": "Infeasible_Problem_Detected" if failed else "Solve_Succeeded",
-                "success": not failed, "iterations": 1, "root_residual": 0.0, "torque_ratio": 0.0}  # fmt: skip
-        return q, forces, info
-
-    monkeypatch.setattr(opt, "_solve_window", stand_in)
+    monkeypatch.setattr(opt, "_solve_window", _stand_in_solver(ref_q, lambda a, b, held: a <= 25 < b, calls))
     _, _, report = opt.optimize(clip, UNEXPANDED)
     assert [(w.start, w.stop, w.success) for w in report.windows] == [
         (0, 20, True),
         (15, 35, False),
         (30, 45, True),
     ]
-    (_, fixed0, _), (_, fixed1, guess1), (_, fixed2, guess2) = calls
-    assert fixed0 is None
+    assert [(a, b) for a, b, _, _ in calls] == [(0, 20), (15, 35), (0, 35), (30, 45)]
+    (_, _, held0, _), (_, _, held1, guess1), (_, _, held_pair, _), (_, _, held2, guess2) = calls
+    assert held0 is None and held_pair is None  # the pair begins where the first window did
     # after the converged first window: held to its frames 15-16, warm-started from its solution
-    np.testing.assert_allclose(fixed1, ref_q[15:17] + 1e-3)
+    np.testing.assert_allclose(held1, ref_q[15:17] + 1e-3)
     np.testing.assert_allclose(guess1[:5], ref_q[15:20] + 1e-3)
     # after the failed second window: free, from the reference
-    assert fixed2 is None
+    assert held2 is None
     np.testing.assert_allclose(guess2, ref_q[30:45])
     assert [w.free_start for w in report.windows] == [False, False, True]
     assert not report.feasible and report.failed_frames == [[15, 35]]
+
+
+def test_a_window_that_fails_from_the_state_it_inherits_is_solved_as_one_with_the_one_before():
+    """The middle window fails only while held to the first window's last frames (an
+    inherited state it cannot recover from); solved as one with the first window, from the
+    clip's start, it converges. The report then holds that pair as one converged window,
+    marked, and the clip is feasible; the third window continues from the pair's solution."""
+    import motion.optimize as opt
+
+    clip = load_motion("slow_squat").resample(50).slice(0, 45)
+    ref_q = opt.configurations(default_robot(), clip)
+    calls = []
+    fails = lambda a, b, held: a == 15 and held is not None  # noqa: E731
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(opt, "_solve_window", _stand_in_solver(ref_q, fails, calls))
+        _, _, report = opt.optimize(clip, UNEXPANDED)
+    assert [(a, b) for a, b, _, _ in calls] == [(0, 20), (15, 35), (0, 35), (30, 45)]
+    assert [(w.start, w.stop, w.success, w.merged) for w in report.windows] == [
+        (0, 35, True, True),
+        (30, 45, True, False),
+    ]
+    assert report.feasible
+    _, _, held_pair, guess_pair = calls[2]
+    assert held_pair is None
+    np.testing.assert_allclose(guess_pair[:20], ref_q[0:20] + 1e-3)  # the first window's solution
+    np.testing.assert_allclose(guess_pair[20:], ref_q[20:35])  # then the reference
+    _, _, held3, _ = calls[3]
+    np.testing.assert_allclose(held3, ref_q[30:32] + 1e-3)  # the pair's solution, not the failed window's
