@@ -252,6 +252,12 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         from tqdm import tqdm
 
         bar = tqdm(total=len(starts), desc="optimize", unit="window")
+
+    def solve(a: int, b: int, span_stance: np.ndarray, held: np.ndarray | None, guess: np.ndarray):
+        """Frames ``a:b`` with their schedule, held first frames and warm start."""
+        clearance = window_clearance(stance, span_stance, a, config.swing_clearance)
+        return _solve_window(problem, ref_q[a:b], ref_bodies[a:b], span_stance, held, guess, clearance)
+
     for start in starts:
         stop = min(start + size, n)
         if stop - start < 4:
@@ -263,10 +269,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
         fixed = None if free_start else solved[start : start + 2]
         guess = ref_q[start:stop] if free_start else solved[start:stop]
         clock = time.perf_counter()
-        q, f, info = _solve_window(
-            problem, ref_q[start:stop], ref_bodies[start:stop], window_stance, fixed, guess,
-            window_clearance(stance, window_stance, start, config.swing_clearance),
-        )  # fmt: skip
+        q, f, info = solve(start, stop, window_stance, fixed, guess)
         retimed: list = []
         if not info["success"]:  # hold down the swings the reference itself cannot balance
             outside = check_feasibility(ref.slice(start, stop), robot).zmp_outside_m
@@ -274,15 +277,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
             for foot, a, b in retimed:
                 window_stance[a:b, foot] = True
             if retimed:
-                q, f, info = _solve_window(
-                    problem,
-                    ref_q[start:stop],
-                    ref_bodies[start:stop],
-                    window_stance,
-                    fixed,
-                    guess,
-                    window_clearance(stance, window_stance, start, config.swing_clearance),
-                )
+                q, f, info = solve(start, stop, window_stance, fixed, guess)
         commit = stop if stop == n else min(start + step, n)
         merged, retimed_frames = False, [(int(a), start + int(b), start + int(c)) for a, b, c in retimed]
         seconds = 0.0
@@ -296,10 +291,7 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                 else solved[previous.start : previous.start + 2]
             )
             span_stance = stance[previous.start : stop].copy()  # the swings as scheduled, none re-timed
-            q_m, f_m, info_m = _solve_window(
-                problem, ref_q[previous.start : stop], ref_bodies[previous.start : stop], span_stance, held,
-                solved[previous.start : stop], window_clearance(stance, span_stance, previous.start, config.swing_clearance),
-            )  # fmt: skip
+            q_m, f_m, info_m = solve(previous.start, stop, span_stance, held, solved[previous.start : stop])
             if info_m["success"]:  # the previous window's report gives way to the pair's
                 merged, free_start, seconds = True, previous.free_start, previous.seconds
                 retimed_frames = previous.retimed_swings
