@@ -290,7 +290,9 @@ def optimize(motion: RobotMotion, config: OptimizeConfig | None = None, robot: R
                 if previous.start == 0 or previous.free_start
                 else solved[previous.start : previous.start + 2]
             )
-            span_stance = stance[previous.start : stop].copy()  # the swings as scheduled, none re-timed
+            # the schedule as committed so far (the previous window's re-timed swings kept), this
+            # window's own frames as scheduled: its re-timing did not make it converge
+            span_stance = stance[previous.start : stop].copy()
             q_m, f_m, info_m = solve(previous.start, stop, span_stance, held, solved[previous.start : stop])
             if info_m["success"]:  # the previous window's report gives way to the pair's
                 merged, free_start, seconds = True, previous.free_start, previous.seconds

@@ -331,7 +331,7 @@ def test_a_window_after_one_that_failed_starts_afresh_from_the_reference(monkeyp
     assert not report.feasible and report.failed_frames == [[15, 35]]
 
 
-def test_a_window_that_fails_from_the_state_it_inherits_is_solved_as_one_with_the_one_before():
+def test_a_window_that_fails_from_the_state_it_inherits_is_solved_as_one_with_the_one_before(monkeypatch):
     """The middle window fails only while held to the first window's last frames (an
     inherited state it cannot recover from); solved as one with the first window, from the
     clip's start, it converges. The report then holds that pair as one converged window,
@@ -342,9 +342,8 @@ def test_a_window_that_fails_from_the_state_it_inherits_is_solved_as_one_with_th
     ref_q = opt.configurations(default_robot(), clip)
     calls = []
     fails = lambda a, b, held: a == 15 and held is not None  # noqa: E731
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(opt, "_solve_window", _stand_in_solver(ref_q, fails, calls))
-        _, _, report = opt.optimize(clip, UNEXPANDED)
+    monkeypatch.setattr(opt, "_solve_window", _stand_in_solver(ref_q, fails, calls))
+    _, _, report = opt.optimize(clip, UNEXPANDED)
     assert [(a, b) for a, b, _, _ in calls] == [(0, 20), (15, 35), (0, 35), (30, 45)]
     assert [(w.start, w.stop, w.success, w.merged) for w in report.windows] == [
         (0, 35, True, True),
