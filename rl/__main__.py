@@ -33,6 +33,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add("--residual", "residual", help="learn a residual on top of the QP controller")
     flags.add("--envs", "num_envs")
     flags.add("--steps-per-env", "steps_per_env", help="transitions per env per PPO update")
+    flags.add(
+        "--ppo-steps-per-env",
+        "ppo_steps_per_env",
+        help="with --teacher: transitions per env per PPO update after the hand-over (0: --steps-per-env; "
+        "DAgger's iterations keep --steps-per-env)",
+    )
     flags.add("--minutes", "minutes")
     flags.add("--steps", "max_steps")
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
@@ -117,6 +123,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "here, so fewer passes buy more samples an hour (docs/teacher.md)",
     )
     flags.add("--ppo-minibatches", "ppo.minibatches", help="mini-batches per pass (PBHC, rsl_rl: 4)")
+    flags.add(
+        "--desired-kl",
+        "ppo.desired_kl",
+        help="the KL from the collecting policy that the adaptive learning rate holds each update to "
+        "(PBHC, rsl_rl: 0.01)",
+    )
     flags.add(
         "--critic-lr",
         "ppo.critic_lr",

@@ -18,10 +18,10 @@ if TYPE_CHECKING:
 
 
 def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
-    """One PPO iteration's rollouts: ``steps_per_env`` sampled actions in every world, with
+    """One PPO iteration's rollouts: ``ppo_rollout_steps`` sampled actions in every world, with
     their log-probabilities, values and GAE advantages (time-outs bootstrapped), and the
     kickstarting labels where the teacher still labels."""
-    n, steps, model = runner.config.num_envs, runner.config.steps_per_env, runner.model
+    n, steps, model = runner.config.num_envs, runner.config.ppo_rollout_steps, runner.model
     buf = {
         k: [] for k in ("obs", "critic_obs", "actions", "logp", "values", "rewards", "dones", "mu", "sigma")
     }

@@ -38,6 +38,11 @@ class TrainConfig:
     motion: str = "slow_squat"
     num_envs: int = 8
     steps_per_env: int = 96
+    # transitions per env per PPO update once a teacher's DAgger stage has handed over (0: as
+    # steps_per_env). DAgger's iterations keep steps_per_env: its regression steps are per
+    # iteration. One batch's policy gradient at 1,536 samples is ~99 % noise on Horse-stance_pose
+    # (benchmarks.ppo_noise, docs/teacher.md): a longer batch buys a cleaner update
+    ppo_steps_per_env: int = 0
     max_steps: int | None = None
     minutes: float | None = None
     save_every: int = 20
@@ -69,6 +74,11 @@ class TrainConfig:
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
     teacher_config: TeacherConfig = field(default_factory=TeacherConfig)
+
+    @property
+    def ppo_rollout_steps(self) -> int:
+        """Transitions per env in one PPO iteration (``ppo_steps_per_env``, else ``steps_per_env``)."""
+        return self.ppo_steps_per_env or self.steps_per_env
 
 
 TIMING_PARTS = ("physics", "env", "inference", "teacher", "update")
@@ -256,7 +266,7 @@ class Runner:
                 if self.phase == "ppo":
                     self.evaluation.update_average()
             self.timing["update"] = time.perf_counter() - t1
-            steps = c.num_envs * c.steps_per_env
+            steps = c.num_envs * (c.steps_per_env if self.phase == "dagger" else c.ppo_rollout_steps)
             self.iteration += 1
             self.phase_iterations += 1
             self.total_steps += steps

@@ -3,6 +3,7 @@ weight average, evaluations and the re-rated best.pt, the anchor to labels, the 
 
 import csv
 
+import numpy as np
 import pytest
 import torch
 
@@ -256,3 +257,29 @@ def test_curves_count_the_ppo_stage_evaluations_that_finished(tmp_path, capsys):
     )
     main([str(log), "--out", str(tmp_path / "c.png")])
     assert "PPO stage: 2 of 3 evaluations finished the clip, the best at 29.5 mm" in capsys.readouterr().out
+
+
+def test_gradient_signal_splits_a_known_signal_from_noise():
+    """``benchmarks.ppo_noise.gradient_signal`` on K synthetic batch gradients ``s + n_i``
+    with ``|s|^2 = 1`` and ``E|n|^2 = 100`` (PPO's regime on Horse-stance_pose: ~1 % signal)
+    recovers both within a few standard errors, its jackknife error is the spread it has over
+    repeats, and pure noise reads as no signal."""
+    from benchmarks.ppo_noise import gradient_signal
+
+    dim, k = 2000, 200
+    generator = torch.Generator().manual_seed(0)
+    signal = torch.randn(dim, generator=generator)
+    signal /= signal.norm()
+    estimates, errors = [], []
+    for _ in range(8):
+        noise = torch.randn(k, dim, generator=generator) * (10.0 / np.sqrt(dim))
+        r = gradient_signal(signal + noise)
+        estimates.append(r["signal_sq"])
+        errors.append(r["signal_sq_stderr"])
+        assert r["noise_sq"] == pytest.approx(100.0, rel=0.03)
+        assert r["signal_share"] == pytest.approx(1.0 / 101.0, abs=4 * r["signal_sq_stderr"] / 101.0)
+    assert np.mean(estimates) == pytest.approx(1.0, abs=3 * np.mean(errors) / np.sqrt(8))
+    assert np.std(estimates) == pytest.approx(np.mean(errors), rel=0.6)
+    pure = gradient_signal(torch.randn(k, dim, generator=generator))
+    assert abs(pure["signal_sq"]) < 4 * pure["signal_sq_stderr"]
+    assert abs(pure["cosine_mean"]) < 0.01

@@ -170,8 +170,8 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
 
     out = tmp_path / "teacher"
     config = TrainConfig(
-        motion="slow_squat", num_envs=4, steps_per_env=24, max_steps=96 * 12, save_every=100,
-        teacher="qp", actor_obs="reference", eval_every=10, workers=2, rerate_seeds=2,
+        motion="slow_squat", num_envs=4, steps_per_env=24, ppo_steps_per_env=48, max_steps=96 * 9 + 192 * 3,
+        save_every=100, teacher="qp", actor_obs="reference", eval_every=10, workers=2, rerate_seeds=2,
         teacher_config=TeacherConfig(
             max_samples=96 * 9, mix_samples=96 * 6, critic_warmup=1, grad_steps=30, batch_size=128,
             anchor_coef=0.1,
@@ -185,6 +185,9 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     rows = list(csv.DictReader((out / "progress.csv").open()))
     phases = [r["phase"] for r in rows]
     assert phases == ["dagger"] * 9 + ["warmup"] + ["ppo"] * 2
+    # DAgger's iterations are 4 worlds x 24 steps, PPO's (the critic's warm-up too) 4 x 48
+    steps = np.diff([0] + [int(r["total_steps"]) for r in rows])
+    assert list(steps) == [96] * 9 + [192] * 3
     losses = [float(r["clone_loss"]) for r in rows[:9]]
     assert losses[-1] < 0.5 * losses[0]  # the regression learns the QP's labels
     shares = [float(r["teacher_share"]) for r in rows[:9]]
@@ -197,6 +200,12 @@ def test_teacher_run_clones_the_qp_then_hands_over_to_ppo(tmp_path):
     assert float(runner.model.log_std.detach().exp()[0]) == pytest.approx(
         config.teacher_config.ppo_std, rel=0.2
     )
+    from benchmarks.ppo_noise import measure
+
+    noise = measure(out, batches=3, sets=[])  # the gradient-noise probe rebuilds this run's PPO batches
+    assert noise["samples_per_batch"] == 4 * 48 and noise["iteration"] == 10
+    assert noise["alpha_theta"] == pytest.approx((float(rows[9]["alpha"]), float(rows[9]["theta"])))
+    assert noise["noise_sq"] > 0 and noise["signal_sq_stderr"] > 0
     result = track(load_motion("slow_squat"), f"rl:{out}", seeds=1)  # an ordinary rl: policy
     assert result["rollouts"][0]["frames"] > 10
     from rl.policy import export_onnx
