@@ -36,8 +36,8 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add(
         "--ppo-steps-per-env",
         "ppo_steps_per_env",
-        help="with --teacher: transitions per env per PPO update after the hand-over (0: --steps-per-env; "
-        "DAgger's iterations keep --steps-per-env)",
+        help="transitions per env per PPO update (0: --steps-per-env); with --teacher, DAgger's iterations "
+        "keep --steps-per-env (its regression steps are per iteration)",
     )
     flags.add("--minutes", "minutes")
     flags.add("--steps", "max_steps")
