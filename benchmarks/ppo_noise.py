@@ -2,10 +2,12 @@
 [--std S] [--fit-critic N]``: how much of one PPO update's policy gradient is signal, at a trained
 policy.
 
-It rebuilds the run's training env from the configuration its checkpoint recorded (sigma and the
-penalty and termination curricula as the checkpoint holds them, a slim ``best.pt``'s
-curricula from its iteration's ``progress.csv`` row; no QP teacher), collects ``K`` independent batches of the run's size with
-the policy as it is, and takes the gradient of PPO's surrogate (at ratio 1, the update's
+It rebuilds the run's training env from the configuration its checkpoint recorded (sigma
+and the penalty and termination curricula as the checkpoint holds them, a slim ``best.pt``'s
+curricula from its iteration's ``progress.csv`` row; no QP teacher), collects ``K`` batches
+of the run's PPO size with the policy as it is (one after the other in the same worlds, as
+training does: episodes run on across them, so any correlation between neighbours reads as
+signal and the signal is, if anything, overestimated), and takes the gradient of PPO's surrogate (at ratio 1, the update's
 first step: normalised summed-head advantages times the log-probability) over the actor's
 weights on each. With ``g_i = s + n_i`` (``s`` the expected gradient, ``n_i`` the batch's
 noise), the mean over pairs ``i != j`` of ``g_i . g_j`` estimates ``|s|^2`` without bias and
@@ -14,7 +16,7 @@ estimate's standard error. Printed: the signal's share of one batch gradient's s
 norm, the batches that would bring it to one half (signal = noise), and the mean pairwise
 cosine. ``--set`` changes the env or PPO for the measurement (``dr=false``, ``pushes=false``,
 ``ppo.lam=0.9``), ``--std`` the action std, ``--fit-critic N`` first fits the critic alone
-on N batches (so a poorly fitted critic's share of the noise shows).
+on N batches at ``PPOConfig.lr`` (so a poorly fitted critic's share of the noise shows).
 """
 
 from __future__ import annotations
@@ -119,13 +121,16 @@ def measure(
     from rl.train import Runner, TrainConfig
 
     checkpoint = torch.load(run / checkpoint_name, weights_only=True)
-    config = _build(TrainConfig, json.loads(checkpoint["config"]))
-    config = dataclasses.replace(config, teacher="", workers=1, seed=seed)
+    recorded = _build(TrainConfig, json.loads(checkpoint["config"]))
+    config = dataclasses.replace(recorded, teacher="", workers=1, seed=seed)  # no QP labellers
     for assignment in sets:
         config = _set(config, assignment)
     torch.manual_seed(seed)
     scratch = tempfile.TemporaryDirectory(prefix="ppo_noise_")
     runner = Runner(config, Path(scratch.name))
+    # the run's own PPO stage otherwise: a taught actor's input statistics stay frozen
+    # (Runner.frozen_obs_norm); kickstarting would need the QP and fails in env.teacher_actions
+    runner.config = dataclasses.replace(runner.config, teacher=recorded.teacher)
     try:
         model = runner.model
         model.load_state_dict(checkpoint["model"])
