@@ -124,6 +124,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     )
     flags.add("--ppo-minibatches", "ppo.minibatches", help="mini-batches per pass (PBHC, rsl_rl: 4)")
     flags.add(
+        "--gae-lambda",
+        "ppo.lam",
+        help="GAE's lambda (PBHC, rsl_rl: 0.95); lower trades variance for the critic's bias "
+        "(python -m benchmarks.ppo_noise measures the gradient's signal share, docs/teacher.md)",
+    )
+    flags.add(
         "--desired-kl",
         "ppo.desired_kl",
         help="the KL from the collecting policy that the adaptive learning rate holds each update to "

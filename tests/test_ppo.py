@@ -283,3 +283,17 @@ def test_gradient_signal_splits_a_known_signal_from_noise():
     pure = gradient_signal(torch.randn(k, dim, generator=generator))
     assert abs(pure["signal_sq"]) < 4 * pure["signal_sq_stderr"]
     assert abs(pure["cosine_mean"]) < 0.01
+
+
+def test_ppo_batch_and_step_flags_reach_the_config():
+    """``--ppo-steps-per-env``, ``--gae-lambda`` and ``--desired-kl`` set the fields PPO reads,
+    and leave DAgger's iteration length alone."""
+    from rl.__main__ import parse_command_line
+
+    argv = ["slow_squat", "--steps", "10", "--steps-per-env", "24", "--ppo-steps-per-env", "48"]
+    config, _ = parse_command_line([*argv, "--gae-lambda", "0.8", "--desired-kl", "0.005"])
+    assert (config.ppo.lam, config.ppo.desired_kl) == (0.8, 0.005)
+    assert (config.steps_per_env, config.ppo_rollout_steps) == (24, 48)
+    default, _ = parse_command_line(["slow_squat", "--steps", "10"])
+    assert default.ppo_rollout_steps == default.steps_per_env == 96
+    assert (default.ppo.lam, default.ppo.desired_kl) == (0.95, 0.01)
