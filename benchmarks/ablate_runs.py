@@ -75,21 +75,28 @@ def policy_phase(run: Path) -> tuple[int, str | None]:
     """The iteration of a run's policy (``policy_file``) and the training phase it was saved
     in ("dagger", "warmup", "ppo"): from the checkpoint, else (a slim export) from the
     ``progress.csv`` row of that iteration beside it; None where neither says."""
-    import csv
-
     from rl.policy import read_checkpoint
 
     ckpt = read_checkpoint(policy_file(run))
     iteration = int(ckpt.get("iteration", -1))
     if "phase" in ckpt:
         return iteration, str(ckpt["phase"])
+    row = progress_row(run, iteration)
+    return iteration, (row["phase"] or None) if row else None
+
+
+def progress_row(run: Path, iteration: int) -> dict[str, str] | None:
+    """The ``progress.csv`` row a run logged for ``iteration``; None without one."""
+    import csv
+
     log = run / "progress.csv"
-    if log.is_file():
-        with log.open(newline="") as f:
-            for row in csv.DictReader(f):
-                if row.get("iteration") == str(iteration) and row.get("phase"):
-                    return iteration, row["phase"]
-    return iteration, None
+    if not log.is_file():
+        return None
+    with log.open(newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("iteration") == str(iteration):
+                return row
+    return None
 
 
 def check_runs(preset: Preset, runs: dict[str, Path], expected: dict[str, dict]) -> list[str]:

@@ -22,7 +22,6 @@ on N batches at ``PPOConfig.lr`` (so a poorly fitted critic's share of the noise
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import tempfile
@@ -82,6 +81,8 @@ def _build(cls, record: dict):
 
 def _set(config, assignment: str):
     """``config`` with ``FIELD=VALUE`` applied (``ppo.lam=0.9``; VALUE read as JSON, else text)."""
+    from robot.config_flags import field_at, replace_at
+
     path, _, text = assignment.partition("=")
     if not text:
         raise ValueError(f"--set wants FIELD=VALUE, got {assignment!r}")
@@ -89,24 +90,8 @@ def _set(config, assignment: str):
         value = json.loads(text)
     except json.JSONDecodeError:
         value = text
-    head, _, rest = path.partition(".")
-    names = {f.name for f in dataclasses.fields(config)}
-    if head not in names:
-        raise ValueError(f"{type(config).__name__} has no field {head!r}")
-    if rest:
-        return dataclasses.replace(config, **{head: _set(getattr(config, head), f"{rest}={text}")})
-    return dataclasses.replace(config, **{head: value})
-
-
-def _curricula_at(run: Path, iteration: int) -> tuple[float, float] | None:
-    log = run / "progress.csv"
-    if not log.is_file():
-        return None
-    with log.open() as f:
-        for row in csv.DictReader(f):
-            if int(row["iteration"]) == iteration and row.get("alpha"):
-                return float(row["alpha"]), float(row["theta"])
-    return None
+    field_at(config, path)  # KeyError naming a field the config lacks
+    return replace_at(config, path, value)
 
 
 def measure(
@@ -118,6 +103,8 @@ def measure(
     seed: int = 0,
     checkpoint_name: str = "best.pt",
 ) -> dict:
+    from benchmarks.ablate_runs import progress_row
+    from rl.ppo import policy_advantages
     from rl.train import Runner, TrainConfig
 
     checkpoint = torch.load(run / checkpoint_name, weights_only=True)
@@ -139,9 +126,12 @@ def measure(
         if "curricula" in checkpoint:  # a full checkpoint; a slim export leaves them to progress.csv
             runner.env.curricula.load_state_dict(checkpoint["curricula"])
         else:
-            at = _curricula_at(run, int(checkpoint["iteration"]))
-            if at is not None:
-                runner.env.curricula.alpha, runner.env.curricula.theta = at
+            row = progress_row(run, int(checkpoint["iteration"]))
+            if row and row.get("alpha"):
+                runner.env.curricula.alpha, runner.env.curricula.theta = (
+                    float(row["alpha"]),
+                    float(row["theta"]),
+                )
         curricula = (runner.env.curricula.alpha, runner.env.curricula.theta)
         if std is not None:
             with torch.no_grad():
@@ -156,8 +146,7 @@ def measure(
         for _ in range(batches):
             obs, critic, batch, lengths, _ = runner.collect(obs, critic)
             episode_lengths += list(lengths)
-            adv = batch["advantages"].sum(-1)
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+            adv = policy_advantages(batch["advantages"])
             logp = model.distribution_normalized(batch["obs"]).log_prob(batch["actions"]).sum(-1)
             loss = -(torch.exp(logp - batch["logp"]) * adv).mean()
             grads.append(torch.cat([g.reshape(-1) for g in torch.autograd.grad(loss, actor)]))

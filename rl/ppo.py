@@ -55,6 +55,12 @@ def mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def policy_advantages(advantages: torch.Tensor) -> torch.Tensor:
+    """The advantage the policy follows: the heads' (N, heads) summed, normalised over the batch."""
+    adv = advantages.sum(dim=-1)
+    return (adv - adv.mean()) / (adv.std() + 1e-8)
+
+
 class RunningNorm(nn.Module):
     """Observation normalisation by a running mean and variance (kept in the state dict)."""
 
@@ -163,8 +169,7 @@ class PPO:
         labels): samples of a fixed labelled set, such as DAgger's aggregate."""
         c, model = self.config, self.model
         n = batch["obs"].shape[0]
-        adv = batch["advantages"].sum(dim=-1)
-        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        adv = policy_advantages(batch["advantages"])
         stats = {
             "policy_loss": 0.0,
             "value_loss": 0.0,

@@ -27,7 +27,9 @@ def default_of(function: Any, parameter: str) -> Any:
     return value
 
 
-def _field(config: Any, path: str) -> tuple[Any, dataclasses.Field]:
+def field_at(config: Any, path: str) -> tuple[Any, dataclasses.Field]:
+    """The value and dataclass field at ``path`` (dotted through nested configs); KeyError
+    names a field the config lacks."""
     *groups, name = path.split(".")
     for group in groups:
         config = getattr(config, group)
@@ -37,11 +39,12 @@ def _field(config: Any, path: str) -> tuple[Any, dataclasses.Field]:
     return getattr(config, name), fields[name]
 
 
-def _replace(config: Any, path: str, value: Any) -> Any:
+def replace_at(config: Any, path: str, value: Any) -> Any:
+    """``config`` with the field at ``path`` (dotted) set to ``value``."""
     head, _, rest = path.partition(".")
     if not rest:
         return dataclasses.replace(config, **{head: value})
-    return dataclasses.replace(config, **{head: _replace(getattr(config, head), rest, value)})
+    return dataclasses.replace(config, **{head: replace_at(getattr(config, head), rest, value)})
 
 
 class ConfigFlags:
@@ -52,7 +55,7 @@ class ConfigFlags:
     def add(self, flag: str, path: str, help: str | None = None, **kwargs) -> None:
         """``flag`` sets the field at ``path`` (dotted through nested configs); its type and
         default come from the field. A bool field is a switch (``--flag`` / ``--no-flag``)."""
-        default, field = _field(self.config, path)
+        default, field = field_at(self.config, path)
         kind = str(field.type).replace(" | None", "").replace("Optional[", "").rstrip("]")
         dest = flag.lstrip("-").replace("-", "_")
         shown = f"(default: {default})" if default is not None else ""
@@ -68,5 +71,5 @@ class ConfigFlags:
         """The config with every added flag's value."""
         config = self.config
         for dest, path in self._paths.items():
-            config = _replace(config, path, getattr(args, dest))
+            config = replace_at(config, path, getattr(args, dest))
         return config
