@@ -181,6 +181,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="noise seeds (and as many randomised worlds) of the final re-rating, none of the bench's",
     )
     flags.add(
+        "--rerate-soup",
+        "rerate_soup",
+        help="also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); "
+        "best.pt may be that average",
+    )
+    flags.add(
         "--best-from-ppo",
         "best_from_ppo",
         help="with --teacher: best.pt only from evaluations after the hand-over to PPO (reward ablations: "

@@ -248,7 +248,43 @@ class Evaluation:
         if c.rerate_top <= 0 or not c.eval_every:
             return 0.0
         per_candidate = max(c.rerate_seeds, 1) * (2 if self.randomised else 1)
-        return c.rerate_top * per_candidate * self.longest_rollout
+        return (c.rerate_top + int(c.rerate_soup)) * per_candidate * self.longest_rollout
+
+    def write_soup(self) -> dict | None:
+        """``top/soup.pt``: the kept PPO-stage candidates' actor weights averaged (a "model
+        soup"), with the rest of the checkpoint from the best of them; its entry for the
+        re-rating, or None below two such candidates. One PPO update here is ~99 % noise
+        (``benchmarks.ppo_noise``): the kept points of the run are the policy plus noise,
+        and their average keeps what they share. Only candidates whose observation
+        normaliser equals the best one's are averaged (a taught actor's is frozen from the
+        hand-over on: the DAgger stage's candidates differ and are left out)."""
+        from rl.policy import read_checkpoint
+
+        loaded = [(entry, read_checkpoint(self.top_folder / entry["file"])) for entry in self.top]
+        members = [(e, c) for e, c in loaded if str(c.get("phase", "ppo")) == "ppo"]
+        if len(members) < 2:
+            return None
+        first = members[0][1]["model"]
+        norm_keys = [k for k in first if k.startswith("obs_norm.")]
+        members = [(e, c) for e, c in members if all(torch.equal(c["model"][k], first[k]) for k in norm_keys)]
+        if len(members) < 2:
+            return None
+        soup = dict(members[0][1])
+        soup["model"] = {
+            key: torch.stack([c["model"][key] for _, c in members]).mean(dim=0)
+            if key.startswith("actor.")
+            else value
+            for key, value in first.items()
+        }
+        torch.save(soup, self.top_folder / "soup.pt")
+        best = members[0][0]
+        return {
+            "score": best["score"],
+            "iteration": best["iteration"],
+            "source": "soup of " + " ".join(str(e["iteration"]) for e, _ in members),
+            "file": "soup.pt",
+            **dict.fromkeys(METRICS, ""),
+        }
 
     def rerate(self) -> dict | None:
         """Every kept candidate from ``rerate_seeds`` fresh noise seeds, in the nominal and
@@ -261,8 +297,13 @@ class Evaluation:
         if not self.top:
             return None
         seeds = range(RERATE_SEED, RERATE_SEED + max(runner.config.rerate_seeds, 1))
+        candidates = list(self.top)
+        if runner.config.rerate_soup:
+            soup = self.write_soup()
+            if soup is not None:
+                candidates.append(soup)
         rated = []
-        for entry in self.top:
+        for entry in candidates:
             controller = PolicyController(self.top_folder / entry["file"])
             row = self.measure(controller, seeds, "rerate/", randomised_always=True)
             rated.append((evaluation_score(row, "rerate/", self.randomised), entry, row))

@@ -297,3 +297,73 @@ def test_ppo_batch_and_step_flags_reach_the_config():
     default, _ = parse_command_line(["slow_squat", "--steps", "10"])
     assert default.ppo_rollout_steps == default.steps_per_env == 96
     assert (default.ppo.lam, default.ppo.desired_kl) == (0.95, 0.01)
+
+
+def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best(tmp_path, monkeypatch):
+    """``rerate_soup``: top/soup.pt holds the mean of the kept PPO-stage candidates' actor
+    weights (a DAgger-stage candidate, and one whose observation normaliser differs, are left
+    out; everything but the actor comes from the best member), and it is re-rated beside them:
+    best.pt becomes the soup where it holds best. The rollouts are designed figures keyed by
+    the actor's last bias, which the soup averages."""
+    import dataclasses
+
+    from rl.evaluation import Evaluation
+    from rl.train import Runner, TrainConfig
+
+    def row(prefix, elr, error):
+        return {
+            f"{prefix}elr": elr,
+            f"{prefix}E_mpbpe_mm": error,
+            f"{prefix}E_g_mpbpe_mm": 2 * error,
+            f"{prefix}elr_dr": elr,
+            f"{prefix}E_mpbpe_dr_mm": error,
+        }
+
+    # marker (the actor's last bias) -> (ELR, E_mpbpe): periodic evaluation, then re-rating
+    periodic = {1.0: (1.0, 30.0), 2.0: (1.0, 24.0), 3.0: (1.0, 25.0), 7.0: (1.0, 26.0), 9.0: (1.0, 27.0)}
+    rerated = {1.0: (1.0, 31.0), 2.0: (1.0, 25.0), 3.0: (1.0, 26.0), 7.0: (1.0, 27.0), 9.0: (1.0, 28.0)}
+    rerated[(2.0 + 3.0 + 7.0) / 3] = (1.0, 22.0)  # the soup of the three PPO candidates
+
+    def marker_of(model):
+        return round(float(model.actor[-1].bias.detach()[0]), 6)
+
+    def measure(self, controller, seeds, prefix, randomised_always):
+        figures = rerated if randomised_always else periodic
+        return row(prefix, *figures[marker_of(controller.model)])
+
+    monkeypatch.setattr(Evaluation, "measure", measure)
+    out = tmp_path / "run"
+    config = TrainConfig(
+        motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=5, rerate_seeds=1, rerate_soup=True
+    )
+    runner = Runner(config, out)
+    # (marker, phase, observation normaliser shifted)
+    evaluations = [
+        (1.0, "dagger", False),
+        (2.0, "ppo", False),
+        (3.0, "ppo", False),
+        (7.0, "ppo", False),
+        (9.0, "ppo", True),
+    ]
+    for iteration, (marker, phase, shifted) in enumerate(evaluations, start=1):
+        runner.iteration, runner.phase = iteration, phase
+        with torch.no_grad():
+            runner.model.actor[-1].bias.fill_(marker)
+            runner.model.obs_norm.mean.fill_(0.5 if shifted else 0.0)
+        runner.evaluation.evaluate_and_select({})
+    chosen = runner.evaluation.rerate()
+    assert chosen["file"] == "soup.pt" and chosen["source"] == "soup of 2 3 4"
+    best = torch.load(out / "best.pt", weights_only=True)
+    last = f"actor.{len(runner.model.actor) - 1}.bias"
+    assert float(best["model"][last][0]) == pytest.approx(4.0)
+    assert best["iteration"] == 2 and float(best["model"]["obs_norm.mean"][0]) == 0.0  # the best member's
+    rows = list(csv.DictReader((out / "rerate.csv").open()))
+    assert [r["chosen"] for r in rows] == ["", "", "", "", "", "yes"]
+    # without the switch, or below two PPO-stage candidates, there is no soup
+    off = Runner(dataclasses.replace(config, rerate_soup=False), tmp_path / "off")
+    off.iteration, off.phase = 1, "ppo"
+    with torch.no_grad():
+        off.model.actor[-1].bias.fill_(2.0)
+    off.evaluation.evaluate_and_select({})
+    assert off.evaluation.rerate()["iteration"] == 1 and not (tmp_path / "off" / "top" / "soup.pt").exists()
+    assert off.evaluation.write_soup() is None
