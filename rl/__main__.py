@@ -183,8 +183,8 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add(
         "--rerate-soup",
         "rerate_soup",
-        help="also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); "
-        "best.pt may be that average",
+        help="also re-rate the average of the kept PPO-stage candidates' actor weights (top/soup.pt); "
+        "best.pt may be that average (on by default; --no-rerate-soup: members only)",
     )
     flags.add(
         "--best-from-ppo",

@@ -14,7 +14,9 @@ after every PPO update, is evaluated beside it; best.pt takes whichever scores b
 With ``rerate_top`` K the K best evaluations' checkpoints are kept (``top/``) and, at the
 end of the budget, re-rated on ``rerate_seeds`` further noise seeds and as many randomised
 worlds (seeds ``RERATE_SEED + i``, again none of the bench's); best.pt becomes the one that
-scores best there, and ``rerate.csv`` lists every candidate's figures.
+scores best there, and ``rerate.csv`` lists every candidate's figures. With ``rerate_soup``
+the average of the kept PPO-stage candidates' actor weights is one more candidate
+(``top/soup.pt``, ``write_soup``).
 """
 
 from __future__ import annotations

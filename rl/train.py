@@ -65,8 +65,9 @@ class TrainConfig:
     # fresh seeds and as many randomised worlds; best.pt is the one that does best there (0: off)
     rerate_top: int = 5
     rerate_seeds: int = 10
-    # also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt)
-    rerate_soup: bool = False
+    # also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); best.pt
+    # may be that average (docs/teacher.md: better or level out of sample on two Horse runs)
+    rerate_soup: bool = True
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
     best_from_ppo: bool = False

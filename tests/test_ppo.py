@@ -175,7 +175,15 @@ def test_best_pt_is_the_kept_evaluation_that_does_best_when_re_rated(tmp_path, m
 
     monkeypatch.setattr(Evaluation, "measure", measure)
     out = tmp_path / "run"
-    config = TrainConfig(motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=2, rerate_seeds=3)
+    config = TrainConfig(
+        motion="slow_squat",
+        num_envs=1,
+        eval_seeds=1,
+        dr=True,
+        rerate_top=2,
+        rerate_seeds=3,
+        rerate_soup=False,
+    )
     runner = Runner(config, out)
 
     def best_marker(path):
