@@ -66,7 +66,7 @@ class TrainConfig:
     rerate_top: int = 5
     rerate_seeds: int = 10
     # also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); best.pt
-    # may be that average (docs/teacher.md: better or level out of sample on two Horse runs)
+    # may be that average (docs/teacher.md: it tracked closer out of sample on four of four runs)
     rerate_soup: bool = True
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
