@@ -281,7 +281,6 @@ class Evaluation:
         torch.save(soup, self.top_folder / "soup.pt")
         best = members[0][0]
         return {
-            "score": best["score"],
             "iteration": best["iteration"],
             "source": "soup of " + " ".join(str(e["iteration"]) for e, _ in members),
             "file": "soup.pt",
