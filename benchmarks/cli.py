@@ -31,6 +31,7 @@ commands:
   curves RUN... --out FIG.png       the periodic evaluations of several runs against samples
   rl export RUN --out FILE.pt       a slim checkpoint (no optimiser state) that rl: / residual: load
   rl export-onnx RUN --out F.onnx   the actor as ONNX, with F.json (observation layout)
+  rl soup A.pt B.pt ... --out F.pt  the checkpoints' actor weights averaged (points of one run's PPO stage)
   bench [--quick] [--motions ...] [--controllers ...] [--workers N]
                                     controllers x motions x seeds -> results.json, metrics.csv/.md, summary.png
   ablate NAME [--train] [--motions ...] the paper's claims, one command each: sigma | contact-mask |

@@ -1,5 +1,6 @@
 """``python -m rl train ...`` (= ``kungfubot train``), ``python -m rl export RUN --out FILE.pt``
-and ``python -m rl export-onnx RUN --out FILE.onnx`` (FILE.json gets the observation layout)."""
+``python -m rl export-onnx RUN --out FILE.onnx`` (FILE.json gets the observation layout) and
+``python -m rl soup A.pt B.pt ... --out FILE.pt`` (the actors' weights averaged)."""
 
 import argparse
 import os
@@ -187,6 +188,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "best.pt may be that average (on by default; --no-rerate-soup: members only)",
     )
     flags.add(
+        "--soup-top",
+        "soup_top",
+        help="with --rerate-soup: the soup averages the best K evaluations' PPO-stage actors, kept in top/ "
+        "(0: the --rerate-top re-rated ones; the re-rating still rates --rerate-top members)",
+    )
+    flags.add(
         "--best-from-ppo",
         "best_from_ppo",
         help="with --teacher: best.pt only from evaluations after the hand-over to PPO (reward ablations: "
@@ -262,6 +269,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--out", required=True, help="the exported file")
         args = parser.parse_args(argv[1:])
         print(f"wrote {export(args.run, args.out)}")
+        return 0
+    if argv[:1] == ["soup"]:
+        from rl.policy import soup_policy
+
+        parser = argparse.ArgumentParser(
+            prog="python -m rl soup",
+            description="A model soup: the checkpoints' actor weights averaged (they must share the "
+            "observation normaliser: points of one run's PPO stage), the first one's critic and records kept.",
+        )
+        parser.add_argument("checkpoints", nargs="+", help="checkpoints (or run folders: their model.pt)")
+        parser.add_argument("--out", required=True, help="the soup, a slim checkpoint that rl: loads")
+        args = parser.parse_args(argv[1:])
+        print(f"wrote {soup_policy(args.checkpoints, args.out)}")
         return 0
     if argv[:1] == ["train"]:
         argv = argv[1:]

@@ -16,7 +16,8 @@ end of the budget, re-rated on ``rerate_seeds`` further noise seeds and as many 
 worlds (seeds ``RERATE_SEED + i``, again none of the bench's); best.pt becomes the one that
 scores best there, and ``rerate.csv`` lists every candidate's figures. With ``rerate_soup``
 the average of the kept PPO-stage candidates' actor weights is one more candidate
-(``top/soup.pt``, ``write_soup``).
+(``top/soup.pt``, ``write_soup``); ``soup_top`` K' keeps the K' best for it (the re-rating
+still rates the ``rerate_top`` best members).
 """
 
 from __future__ import annotations
@@ -205,9 +206,9 @@ class Evaluation:
         return self.runner.out / "top"
 
     def keep(self, score: tuple, source: str, actor: torch.nn.Module | None, row: dict) -> None:
-        """An evaluation's checkpoint into ``top/`` where it is among the ``rerate_top`` best
+        """An evaluation's checkpoint into ``top/`` where it is among the ``kept`` best
         so far (ties: the earlier stays ahead); the one it pushes out is deleted."""
-        runner, k = self.runner, self.runner.config.rerate_top
+        runner, k = self.runner, self.kept
         if k <= 0 or (len(self.top) >= k and score <= tuple(self.top[-1]["score"])):
             return
         self.top_folder.mkdir(exist_ok=True)
@@ -252,6 +253,18 @@ class Evaluation:
         per_candidate = max(c.rerate_seeds, 1) * (2 if self.randomised else 1)
         return (c.rerate_top + int(c.rerate_soup)) * per_candidate * self.longest_rollout
 
+    @property
+    def soup_size(self) -> int:
+        """How many of the best evaluations the soup draws on (``soup_top``; 0: ``rerate_top``)."""
+        c = self.runner.config
+        return c.soup_top if c.rerate_soup and c.soup_top > 0 else c.rerate_top
+
+    @property
+    def kept(self) -> int:
+        """Checkpoints kept in ``top/``: the re-rating's and the soup's."""
+        c = self.runner.config
+        return max(c.rerate_top, self.soup_size) if c.rerate_top > 0 else 0
+
     def write_soup(self) -> dict | None:
         """``top/soup.pt``: the kept PPO-stage candidates' actor weights averaged (a "model
         soup"), with the rest of the checkpoint from the best of them; its entry for the
@@ -260,9 +273,10 @@ class Evaluation:
         and their average keeps what they share. Only candidates whose observation
         normaliser equals the best one's are averaged (a taught actor's is frozen from the
         hand-over on: the DAgger stage's candidates differ and are left out)."""
-        from rl.policy import read_checkpoint
+        from rl.policy import average_actors, read_checkpoint
 
-        loaded = [(entry, read_checkpoint(self.top_folder / entry["file"])) for entry in self.top]
+        pool = self.top[: self.soup_size]
+        loaded = [(entry, read_checkpoint(self.top_folder / entry["file"])) for entry in pool]
         members = [(e, c) for e, c in loaded if str(c.get("phase", "ppo")) == "ppo"]
         if len(members) < 2:
             return None
@@ -271,13 +285,7 @@ class Evaluation:
         members = [(e, c) for e, c in members if all(torch.equal(c["model"][k], first[k]) for k in norm_keys)]
         if len(members) < 2:
             return None
-        soup = dict(members[0][1])
-        soup["model"] = {
-            key: torch.stack([c["model"][key] for _, c in members]).mean(dim=0)
-            if key.startswith("actor.")
-            else value
-            for key, value in first.items()
-        }
+        soup = average_actors([(e["file"], c) for e, c in members])
         torch.save(soup, self.top_folder / "soup.pt")
         best = members[0][0]
         return {
@@ -298,7 +306,7 @@ class Evaluation:
         if not self.top:
             return None
         seeds = range(RERATE_SEED, RERATE_SEED + max(runner.config.rerate_seeds, 1))
-        candidates = list(self.top)
+        candidates = list(self.top[: runner.config.rerate_top])
         if runner.config.rerate_soup:
             soup = self.write_soup()
             if soup is not None:

@@ -180,26 +180,67 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     optimiser state) that ``rl:`` / ``residual:`` load, e.g. into ``assets/policies/NAME/``."""
     src = Path(checkpoint)
     src = src / "model.pt" if src.is_dir() else src
-    ckpt = read_checkpoint(src)
-    slim = {
-        k: ckpt[k]
-        for k in (
-            "model",
-            "obs_dim",
-            "critic_dim",
-            "num_terms",
-            "config",
-            "total_steps",
-            "iteration",
-            "sigma",
-        )
-    }
-    slim["robot"] = ckpt.get("robot", "g1")
-    if ckpt.get("base_qp"):
-        slim["base_qp"] = ckpt["base_qp"]
+    slim = _slim(read_checkpoint(src))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(slim, out)
+    return out
+
+
+def _slim(ckpt: dict) -> dict:
+    """The fields a policy needs (no optimiser state)."""
+    fields = ("model", "obs_dim", "critic_dim", "num_terms", "config", "total_steps", "iteration", "sigma")
+    slim = {k: ckpt[k] for k in fields if k in ckpt}
+    slim["robot"] = ckpt.get("robot", "g1")
+    if ckpt.get("base_qp"):
+        slim["base_qp"] = ckpt["base_qp"]
+    return slim
+
+
+def average_actors(members: list[tuple[str, dict]]) -> dict:
+    """A "model soup": the first checkpoint with its actor's weights replaced by the mean of
+    every member's (``members``: (source, checkpoint) pairs, the first one's critic,
+    normalisers and records kept). The actors must be one network seen through one input:
+    the same actor tensors and the same observation normaliser, else CheckpointError names
+    the member and the field."""
+    if len(members) < 2:
+        raise CheckpointError(f"a soup needs two checkpoints or more, got {len(members)}")
+    first_source, first = members[0]
+    model = first["model"]
+    norm_keys = [k for k in model if k.startswith("obs_norm.")]
+    for source, ckpt in members[1:]:
+        if ckpt["obs_dim"] != first["obs_dim"]:
+            raise CheckpointError(
+                f"{source}: field 'obs_dim' is {ckpt['obs_dim']}, {first_source}'s is {first['obs_dim']}"
+            )
+        for key, value in model.items():
+            other = ckpt["model"].get(key)
+            if other is None or other.shape != value.shape:
+                raise CheckpointError(f"{source}: field 'model.{key}' differs in shape from {first_source}'s")
+        for key in norm_keys:
+            if not torch.equal(ckpt["model"][key], model[key]):
+                raise CheckpointError(
+                    f"{source}: field 'model.{key}' differs from {first_source}'s: the actors see different "
+                    "inputs (a taught actor's normaliser is frozen from the hand-over to PPO on)"
+                )
+    soup = dict(first)
+    soup["model"] = {
+        key: torch.stack([c["model"][key] for _, c in members]).mean(dim=0)
+        if key.startswith("actor.")
+        else value
+        for key, value in model.items()
+    }
+    return soup
+
+
+def soup_policy(checkpoints: list[str | Path], out: str | Path) -> Path:
+    """``python -m rl soup A.pt B.pt ... --out FILE.pt``: the checkpoints' actors averaged
+    (``average_actors``; the first one's everything else), written slim."""
+    paths = [Path(c) / "model.pt" if Path(c).is_dir() else Path(c) for c in checkpoints]
+    soup = average_actors([(str(p), read_checkpoint(p)) for p in paths])
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(_slim(soup), out)
     return out
 
 

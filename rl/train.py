@@ -68,6 +68,9 @@ class TrainConfig:
     # also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); best.pt
     # may be that average (docs/teacher.md: it tracked closer out of sample on four of four runs)
     rerate_soup: bool = True
+    # the soup's members: the soup_top best evaluations, kept in top/ beside the re-rated ones
+    # (0: the rerate_top re-rated ones)
+    soup_top: int = 0
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
     best_from_ppo: bool = False

@@ -116,7 +116,17 @@ def test_help_lists_every_command_and_each_listed_command_exists():
     motion_commands = build_parser()._subparsers._group_actions[0].choices
     listed = set(re.findall(r"^  (motion [\w-]+|rl [\w-]+|[\w-]+)", USAGE, flags=re.M))
     assert {f"motion {name}" for name in motion_commands} | {"motion refine"} <= listed
-    assert {"track", "train", "curves", "bench", "render", "perf", "rl export", "rl export-onnx"} <= listed
+    assert {
+        "track",
+        "train",
+        "curves",
+        "bench",
+        "render",
+        "perf",
+        "rl export",
+        "rl export-onnx",
+        "rl soup",
+    } <= listed
     for command in sorted(listed):
         with pytest.raises(SystemExit) as done:  # argparse's --help exits 0
             main([*command.split(), "--help"])

@@ -375,3 +375,66 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
     off.evaluation.evaluate_and_select({})
     assert off.evaluation.rerate()["iteration"] == 1 and not (tmp_path / "off" / "top" / "soup.pt").exists()
     assert off.evaluation.write_soup() is None
+
+
+def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_command_averages_files(
+    tmp_path, monkeypatch
+):
+    """``soup_top`` K': top/ keeps the K' best evaluations, the soup averages all of them, and
+    the re-rating still rates only the ``rerate_top`` best members (and the soup). ``python -m
+    rl soup`` averages checkpoint files the same way and refuses actors that see different
+    inputs, naming the file and the field."""
+    from rl.__main__ import main as rl_main
+    from rl.evaluation import Evaluation
+    from rl.policy import CheckpointError, soup_policy
+    from rl.train import Runner, TrainConfig
+
+    errors = {2.0: 24.0, 3.0: 25.0, 7.0: 26.0, 9.0: 27.0, 5.25: 23.0}  # marker -> E_mpbpe
+
+    def measure(self, controller, seeds, prefix, randomised_always):
+        marker = round(float(controller.model.actor[-1].bias.detach()[0]), 6)
+        error = errors[marker] + (1.0 if randomised_always else 0.0)
+        return {
+            f"{prefix}elr": 1.0,
+            f"{prefix}E_mpbpe_mm": error,
+            f"{prefix}E_g_mpbpe_mm": 2 * error,
+            f"{prefix}elr_dr": 1.0,
+            f"{prefix}E_mpbpe_dr_mm": error,
+        }
+
+    monkeypatch.setattr(Evaluation, "measure", measure)
+    config = TrainConfig(
+        motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=2, rerate_seeds=1, soup_top=4
+    )
+    runner = Runner(config, tmp_path / "run")
+    for iteration, marker in enumerate((2.0, 3.0, 7.0, 9.0), start=1):
+        runner.iteration, runner.phase = iteration, "ppo"
+        with torch.no_grad():
+            runner.model.actor[-1].bias.fill_(marker)
+        runner.evaluation.evaluate_and_select({})
+    top = tmp_path / "run" / "top"
+    assert [e["iteration"] for e in runner.evaluation.top] == [1, 2, 3, 4]
+    chosen = runner.evaluation.rerate()
+    assert chosen["source"] == "soup of 1 2 3 4"
+    rows = list(csv.DictReader((tmp_path / "run" / "rerate.csv").open()))
+    assert [r["source"] for r in rows] == ["actor", "actor", "soup of 1 2 3 4"]
+
+    # the command: the mean of the files' actors; the first file's everything else
+    out = tmp_path / "soup.pt"
+    files = [str(top / f"iteration_{i:06d}.pt") for i in (1, 2, 4)]
+    assert rl_main(["soup", *files, "--out", str(out)]) == 0
+    soup = torch.load(out, weights_only=True)
+    last = f"actor.{len(runner.model.actor) - 1}.bias"
+    assert float(soup["model"][last][0]) == pytest.approx((2.0 + 3.0 + 9.0) / 3)
+    assert soup["iteration"] == 1 and "optimizer" not in soup
+    first = torch.load(files[0], weights_only=True)
+    for key, value in first["model"].items():
+        if not key.startswith("actor."):
+            assert torch.equal(soup["model"][key], value), key
+    shifted = torch.load(files[1], weights_only=True)
+    shifted["model"]["obs_norm.mean"] += 0.5
+    torch.save(shifted, tmp_path / "shifted.pt")
+    with pytest.raises(CheckpointError, match=r"shifted\.pt: field 'model\.obs_norm\.mean' differs"):
+        soup_policy([files[0], tmp_path / "shifted.pt"], tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="two checkpoints or more"):
+        soup_policy([files[0]], tmp_path / "bad.pt")
