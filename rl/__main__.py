@@ -194,6 +194,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "(0: the --rerate-top re-rated ones; the re-rating still rates --rerate-top members)",
     )
     flags.add(
+        "--best-soup",
+        "best_soup",
+        help="with --rerate-soup: best.pt is the soup wherever one was made (the re-rating still rates "
+        "and lists every candidate; --no-best-soup: the soup competes with its members there)",
+    )
+    flags.add(
         "--best-from-ppo",
         "best_from_ppo",
         help="with --teacher: best.pt only from evaluations after the hand-over to PPO (reward ablations: "

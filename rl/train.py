@@ -71,6 +71,9 @@ class TrainConfig:
     # the soup's members: the soup_top best evaluations, kept in top/ beside the re-rated ones
     # (0: the rerate_top re-rated ones)
     soup_top: int = 0
+    # with rerate_soup: best.pt is the soup wherever one was made (the re-rating still rates and
+    # lists every candidate); off: the soup competes with its members on the re-rating's score
+    best_soup: bool = False
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
     best_from_ppo: bool = False

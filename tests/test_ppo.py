@@ -344,7 +344,6 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
     config = TrainConfig(
         motion="slow_squat", num_envs=1, eval_seeds=1, dr=True, rerate_top=5, rerate_seeds=1, rerate_soup=True
     )
-    runner = Runner(config, out)
     # (marker, phase, observation normaliser shifted)
     evaluations = [
         (1.0, "dagger", False),
@@ -353,12 +352,18 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
         (7.0, "ppo", False),
         (9.0, "ppo", True),
     ]
-    for iteration, (marker, phase, shifted) in enumerate(evaluations, start=1):
-        runner.iteration, runner.phase = iteration, phase
-        with torch.no_grad():
-            runner.model.actor[-1].bias.fill_(marker)
-            runner.model.obs_norm.mean.fill_(0.5 if shifted else 0.0)
-        runner.evaluation.evaluate_and_select({})
+
+    def trained(config, out):
+        runner = Runner(config, out)
+        for iteration, (marker, phase, shifted) in enumerate(evaluations, start=1):
+            runner.iteration, runner.phase = iteration, phase
+            with torch.no_grad():
+                runner.model.actor[-1].bias.fill_(marker)
+                runner.model.obs_norm.mean.fill_(0.5 if shifted else 0.0)
+            runner.evaluation.evaluate_and_select({})
+        return runner
+
+    runner = trained(config, out)
     chosen = runner.evaluation.rerate()
     assert chosen["file"] == "soup.pt" and chosen["source"] == "soup of 2 3 4"
     best = torch.load(out / "best.pt", weights_only=True)
@@ -375,6 +380,14 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
     off.evaluation.evaluate_and_select({})
     assert off.evaluation.rerate()["iteration"] == 1 and not (tmp_path / "off" / "top" / "soup.pt").exists()
     assert off.evaluation.write_soup() is None
+    # a soup that rates worse than its best member: best.pt is that member, unless best_soup
+    rerated[4.0] = (1.0, 29.0)
+    for best_soup, expected in ((False, "iteration_000002.pt"), (True, "soup.pt")):
+        run = trained(dataclasses.replace(config, best_soup=best_soup), tmp_path / f"best_soup_{best_soup}")
+        assert run.evaluation.rerate()["file"] == expected
+        rows = list(csv.DictReader((tmp_path / f"best_soup_{best_soup}" / "rerate.csv").open()))
+        assert rows[-1]["source"] == "soup of 2 3 4" and float(rows[-1]["rerate/E_mpbpe_mm"]) == 29.0
+        assert (rows[-1]["chosen"] == "yes") == best_soup
 
 
 def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_command_averages_files(
