@@ -196,8 +196,8 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     flags.add(
         "--best-soup",
         "best_soup",
-        help="with --rerate-soup: best.pt is the soup wherever one was made (the re-rating still rates "
-        "and lists every candidate; --no-best-soup: the soup competes with its members there)",
+        help="with --rerate-soup: best.pt is the soup unless it rates below every member at the re-rating "
+        "(on by default; --no-best-soup: the soup competes with its members there)",
     )
     flags.add(
         "--best-from-ppo",

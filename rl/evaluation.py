@@ -17,8 +17,8 @@ worlds (seeds ``RERATE_SEED + i``, again none of the bench's); best.pt becomes t
 scores best there, and ``rerate.csv`` lists every candidate's figures. With ``rerate_soup``
 the average of the kept PPO-stage candidates' actor weights is one more candidate
 (``top/soup.pt``, ``write_soup``); ``soup_top`` K' keeps the K' best for it (the re-rating
-still rates the ``rerate_top`` best members), and ``best_soup`` makes it best.pt wherever it
-exists.
+still rates the ``rerate_top`` best members), and ``best_soup`` makes it best.pt unless it rates
+below every member there.
 """
 
 from __future__ import annotations
@@ -318,11 +318,14 @@ class Evaluation:
             row = self.measure(controller, seeds, "rerate/", randomised_always=True)
             rated.append((evaluation_score(row, "rerate/", self.randomised), entry, row))
         _, chosen, _ = max(rated, key=lambda r: r[0])
-        if runner.config.best_soup:
-            # the best of several noisy members is rated optimistically on the same seeds
-            # (the winner's curse); the soup is one candidate, and out of sample it tracked
-            # closer than the member chosen (docs/teacher.md)
-            chosen = next((entry for _, entry, _ in rated if entry["file"] == "soup.pt"), chosen)
+        soup_score = next((score for score, entry, _ in rated if entry["file"] == "soup.pt"), None)
+        if runner.config.best_soup and soup_score is not None:
+            # the best of several noisy members is rated optimistically on the same seeds (the
+            # winner's curse); the soup is one candidate, and out of sample it tracked closer
+            # than the member chosen (docs/teacher.md). Only a soup that rates below every
+            # member (an average across basins that falls) is passed over.
+            if soup_score >= min(score for score, entry, _ in rated if entry["file"] != "soup.pt"):
+                chosen = next(entry for _, entry, _ in rated if entry["file"] == "soup.pt")
         shutil.copyfile(self.top_folder / chosen["file"], runner.out / "best.pt")
         columns = ["iteration", "source", *(f"eval/{k}" for k in METRICS), *(f"rerate/{k}" for k in METRICS)]
         with (runner.out / "rerate.csv").open("w", newline="") as f:

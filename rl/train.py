@@ -66,14 +66,15 @@ class TrainConfig:
     rerate_top: int = 5
     rerate_seeds: int = 10
     # also re-rate the kept PPO-stage candidates' actor weights averaged (top/soup.pt); best.pt
-    # may be that average (docs/teacher.md: it tracked closer out of sample on four of four runs)
+    # may be that average (best_soup)
     rerate_soup: bool = True
     # the soup's members: the soup_top best evaluations, kept in top/ beside the re-rated ones
     # (0: the rerate_top re-rated ones)
     soup_top: int = 0
-    # with rerate_soup: best.pt is the soup wherever one was made (the re-rating still rates and
-    # lists every candidate); off: the soup competes with its members on the re-rating's score
-    best_soup: bool = False
+    # with rerate_soup: best.pt is the soup unless it rates below every member on the re-rating
+    # (docs/teacher.md: out of sample it tracked as close or closer than the member chosen on six
+    # of six runs); off: the soup competes with its members on the re-rating's score
+    best_soup: bool = True
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
     best_from_ppo: bool = False

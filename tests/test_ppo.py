@@ -380,14 +380,21 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
     off.evaluation.evaluate_and_select({})
     assert off.evaluation.rerate()["iteration"] == 1 and not (tmp_path / "off" / "top" / "soup.pt").exists()
     assert off.evaluation.write_soup() is None
-    # a soup that rates worse than its best member: best.pt is that member, unless best_soup
-    rerated[4.0] = (1.0, 29.0)
-    for best_soup, expected in ((False, "iteration_000002.pt"), (True, "soup.pt")):
-        run = trained(dataclasses.replace(config, best_soup=best_soup), tmp_path / f"best_soup_{best_soup}")
+    # a soup that rates below its best member (29 mm against 25) is best.pt with best_soup (the
+    # default) and not without; one that rates below every member (40 mm; the DAgger clone's 31)
+    # is passed over either way
+    for soup_error, best_soup, expected in (
+        (29.0, False, "iteration_000002.pt"),
+        (29.0, True, "soup.pt"),
+        (40.0, True, "iteration_000002.pt"),
+    ):
+        rerated[4.0] = (1.0, soup_error)
+        folder = tmp_path / f"soup_{soup_error:.0f}_{best_soup}"
+        run = trained(dataclasses.replace(config, best_soup=best_soup), folder)
         assert run.evaluation.rerate()["file"] == expected
-        rows = list(csv.DictReader((tmp_path / f"best_soup_{best_soup}" / "rerate.csv").open()))
-        assert rows[-1]["source"] == "soup of 2 3 4" and float(rows[-1]["rerate/E_mpbpe_mm"]) == 29.0
-        assert (rows[-1]["chosen"] == "yes") == best_soup
+        rows = list(csv.DictReader((folder / "rerate.csv").open()))
+        assert rows[-1]["source"] == "soup of 2 3 4" and float(rows[-1]["rerate/E_mpbpe_mm"]) == soup_error
+        assert (rows[-1]["chosen"] == "yes") == (expected == "soup.pt")
 
 
 def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_command_averages_files(
