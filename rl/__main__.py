@@ -267,17 +267,20 @@ def train_main(argv: list[str] | None = None) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] in (["export"], ["export-onnx"]):
-        from rl.policy import export_onnx, export_policy
+        from rl.policy import CheckpointError, export_onnx, export_policy
 
         export = export_onnx if argv[0] == "export-onnx" else export_policy
         parser = argparse.ArgumentParser(prog=f"python -m rl {argv[0]}")
         parser.add_argument("run", help="a kungfubot train output folder or model.pt")
         parser.add_argument("--out", required=True, help="the exported file")
         args = parser.parse_args(argv[1:])
-        print(f"wrote {export(args.run, args.out)}")
+        try:
+            print(f"wrote {export(args.run, args.out)}")
+        except (CheckpointError, FileNotFoundError) as error:
+            parser.exit(2, f"python -m rl {argv[0]}: error: {error}\n")
         return 0
     if argv[:1] == ["soup"]:
-        from rl.policy import soup_policy
+        from rl.policy import CheckpointError, soup_policy
 
         parser = argparse.ArgumentParser(
             prog="python -m rl soup",
@@ -287,7 +290,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("checkpoints", nargs="+", help="checkpoints (or run folders: their model.pt)")
         parser.add_argument("--out", required=True, help="the soup, a slim checkpoint that rl: loads")
         args = parser.parse_args(argv[1:])
-        print(f"wrote {soup_policy(args.checkpoints, args.out)}")
+        try:
+            print(f"wrote {soup_policy(args.checkpoints, args.out)}")
+        except (CheckpointError, FileNotFoundError) as error:
+            parser.exit(2, f"python -m rl soup: error: {error}\n")
         return 0
     if argv[:1] == ["train"]:
         argv = argv[1:]

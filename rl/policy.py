@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +41,16 @@ CHECKPOINT_FIELDS = {"model": dict, "obs_dim": int, "critic_dim": int, "num_term
 def read_checkpoint(path: Path) -> dict:
     """A training or slim checkpoint, loaded with ``weights_only=True`` (no pickled code
     runs) and checked: CheckpointError names the file and the missing or bad field."""
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's own message advises weights_only=False, which would run the file's code
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (not a torch file, or one holding objects other "
+            "than tensors and plain data, which are not loaded: no pickled code runs)"
+        ) from None
     except Exception as exc:  # noqa: BLE001 -- torn zips, foreign pickles, refused globals
         raise CheckpointError(
             f"{path}: not a readable checkpoint ({type(exc).__name__}: {_first_line(exc)})"

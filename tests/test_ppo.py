@@ -398,7 +398,7 @@ def test_the_soup_averages_the_ppo_stage_candidates_and_wins_where_it_rates_best
 
 
 def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_command_averages_files(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, capsys
 ):
     """``soup_top`` K': top/ keeps the K' best evaluations, the soup averages all of them, and
     the re-rating still rates only the ``rerate_top`` best members (and the soup). ``python -m
@@ -458,3 +458,15 @@ def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_com
         soup_policy([files[0], tmp_path / "shifted.pt"], tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="two checkpoints or more"):
         soup_policy([files[0]], tmp_path / "bad.pt")
+    # on the command line: a one-line error naming the file, exit status 2, no traceback
+    (tmp_path / "notes.pt").write_text("not a checkpoint")
+    for bad, says in (
+        (tmp_path / "missing.pt", "no such checkpoint file"),
+        (tmp_path / "notes.pt", "no pickled code runs"),
+    ):
+        with pytest.raises(SystemExit) as exited:
+            rl_main(["soup", files[0], str(bad), "--out", str(tmp_path / "bad.pt")])
+        assert exited.value.code == 2
+        message = capsys.readouterr().err
+        assert message.startswith("python -m rl soup: error:") and bad.name in message and says in message
+    assert not (tmp_path / "bad.pt").exists()
