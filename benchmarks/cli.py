@@ -76,6 +76,30 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         use_robot(robot)  # before any model is built; worker processes inherit it
     command, rest = argv[0], argv[1:]
+    try:
+        return _dispatch(command, rest)
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
+        print(f"kungfubot {command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+# what a user's input causes (a missing or malformed file, a bad spec): one line, not a traceback
+USER_ERRORS = (
+    ("motion.io", "MotionNotFoundError"),
+    ("motion.format", "MotionValidationError"),
+    ("rl.policy", "CheckpointError"),
+    ("benchmarks.controllers", "ControllerSpecError"),
+)
+
+
+def _is_user_error(exc: Exception) -> bool:
+    loaded = (getattr(sys.modules[module], name) for module, name in USER_ERRORS if module in sys.modules)
+    return any(isinstance(exc, kind) for kind in loaded)
+
+
+def _dispatch(command: str, rest: list[str]) -> int:
     if command == "motion" and rest[:1] == ["refine"]:
         from wbc.refine import main as refine_main  # needs the QP controller: above motion/
 

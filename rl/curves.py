@@ -111,7 +111,13 @@ def main(argv: list[str] | None = None) -> int:
         csv_path = path / "progress.csv" if path.is_dir() else path
         if not csv_path.is_file():
             parser.error(f"no progress.csv at {csv_path}")
+        with csv_path.open(errors="replace") as f:
+            header = f.readline().strip().split(",")
+        if "total_steps" not in header:
+            parser.error(f"{csv_path}: not a kungfubot train progress.csv (no total_steps column)")
         runs[label or path.name] = csv_path
+    if not any(len(evaluation_points(p)["samples"]) for p in runs.values()):
+        parser.error("none of the runs has evaluations (trained without --eval-every): nothing to plot")
     references = {}
     for item in args.reference:
         label, _, value = item.rpartition("=")

@@ -150,3 +150,32 @@ def test_qp_probe_swing_table_marks_the_swings_the_schedule_skips(shared_data):
         qp_config(skip_swing_zmp=0.0, skip_swing_share=0.0),
     )
     assert never.splitlines()[0].endswith("2 single-support swings, 0 skipped")
+
+
+def test_a_users_bad_input_is_one_line_naming_the_file_not_a_traceback(tmp_path, capsys):
+    """What a user's input causes -- a missing motion, an unreadable checkpoint, a file that is
+    not a training log -- ends the command with exit status 2 and one line naming the file; a
+    programming error still raises."""
+    from benchmarks.cli import main
+
+    missing = tmp_path / "missing.pkl"
+    assert main(["train", str(missing), "--minutes", "1", "--out", str(tmp_path / "run")]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("kungfubot train: error:") and "missing.pkl: no such motion file" in error
+    assert "Traceback" not in error and not (tmp_path / "run").exists()
+    notes = tmp_path / "notes.pt"
+    notes.write_text("not a checkpoint")
+    assert (
+        main(["render", "human_squat", "--controller", f"rl:{notes}", "--out", str(tmp_path / "r.mp4")]) == 2
+    )
+    assert "notes.pt: not a readable checkpoint" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["curves", str(notes), "--out", str(tmp_path / "c.png")])
+    assert done.value.code == 2 and "not a kungfubot train progress.csv" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as done:
+        main(["rl", "soup", str(notes), str(notes), "--out", str(tmp_path / "s.pt")])
+    assert done.value.code == 2 and "notes.pt" in capsys.readouterr().err
+    from benchmarks.cli import _is_user_error
+    from rl.policy import CheckpointError
+
+    assert _is_user_error(CheckpointError("x")) and not _is_user_error(RuntimeError("a bug"))
