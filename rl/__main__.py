@@ -231,6 +231,23 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     if args.teacher and args.residual:
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
     built = flags.build(args)
+    for flag, value, least in (
+        ("--envs", built.num_envs, 1),
+        ("--steps-per-env", built.steps_per_env, 1),
+        ("--ppo-steps-per-env", built.ppo_steps_per_env, 0),
+        ("--workers", built.workers, 1),
+        ("--eval-every", built.eval_every, 0),
+        ("--eval-seeds", built.eval_seeds, 1),
+        ("--rerate-top", built.rerate_top, 0),
+        ("--rerate-seeds", built.rerate_seeds, 1),
+        ("--soup-top", built.soup_top, 0),
+        ("--threads", args.threads, 1),
+    ):
+        if value is not None and value < least:
+            parser.error(f"{flag} {value}: at least {least}")
+    for flag, value in (("--minutes", built.minutes), ("--steps", built.max_steps)):
+        if value is not None and not value > 0:
+            parser.error(f"{flag} {value}: must be positive")
     config = replace(
         built,
         motion=args.motion,

@@ -179,3 +179,10 @@ def test_a_users_bad_input_is_one_line_naming_the_file_not_a_traceback(tmp_path,
     from rl.policy import CheckpointError
 
     assert _is_user_error(CheckpointError("x")) and not _is_user_error(RuntimeError("a bug"))
+    for bad, says in (
+        (["--envs", "0"], "--envs 0: at least 1"),
+        (["--minutes", "-1"], "--minutes -1.0: must be positive"),
+    ):
+        with pytest.raises(SystemExit) as done:
+            main(["train", "human_squat", "--minutes", "1", *bad, "--out", str(tmp_path / "run")])
+        assert done.value.code == 2 and says in capsys.readouterr().err
