@@ -268,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", nargs="+", default=["qp"], help="filter: the controllers that track")
     parser.add_argument("paths", nargs="*", help="sigma-values: run folders whose final sigmas to summarise")
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds {args.seeds}: at least 1")
     args.out = args.out or Path("runs/ablations") / args.preset
     if args.preset == "filter":
         from benchmarks.ablate_filter import run_filter

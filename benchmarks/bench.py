@@ -318,6 +318,8 @@ def main(argv: list[str] | None = None) -> int:
         "--quick", action="store_true", help="small preset: pd and qp on slow_squat, 1 seed, 3 s"
     )
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds {args.seeds}: at least 1")
     from motion.io import builtin_motions
 
     command = "kungfubot bench " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -179,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         help="also where the error lies: per body, per joint (bias), root height, and per 25 frames",
     )
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds {args.seeds}: at least 1")
     try:
         motion = load_motion(args.motion)
         result = track(

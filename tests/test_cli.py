@@ -186,3 +186,7 @@ def test_a_users_bad_input_is_one_line_naming_the_file_not_a_traceback(tmp_path,
         with pytest.raises(SystemExit) as done:
             main(["train", "human_squat", "--minutes", "1", *bad, "--out", str(tmp_path / "run")])
         assert done.value.code == 2 and says in capsys.readouterr().err
+    for command in (["bench", "--motions", "slow_squat"], ["track", "slow_squat"]):
+        with pytest.raises(SystemExit) as done:  # not an empty table of NaNs
+            main([*command, "--seeds", "0"])
+        assert done.value.code == 2 and "--seeds 0: at least 1" in capsys.readouterr().err
