@@ -305,10 +305,24 @@ def main(argv: list[str] | None = None) -> int:
             "observation normaliser: points of one run's PPO stage), the first one's critic and records kept.",
         )
         parser.add_argument("checkpoints", nargs="+", help="checkpoints (or run folders: their model.pt)")
+        parser.add_argument(
+            "--top",
+            type=int,
+            help="with one run folder: its K best kept evaluations (top/index.json) that share the best "
+            "one's observation normaliser",
+        )
         parser.add_argument("--out", required=True, help="the soup, a slim checkpoint that rl: loads")
         args = parser.parse_args(argv[1:])
+        if args.top is not None and (len(args.checkpoints) != 1 or args.top < 2):
+            parser.error("--top K takes one run folder and K >= 2")
         try:
-            print(f"wrote {soup_policy(args.checkpoints, args.out)}")
+            checkpoints = args.checkpoints
+            if args.top is not None:
+                from rl.evaluation import kept_soup_members
+
+                checkpoints = kept_soup_members(args.checkpoints[0], args.top)
+                print("members: " + " ".join(p.name for p in checkpoints))
+            print(f"wrote {soup_policy(checkpoints, args.out)}")
         except (CheckpointError, FileNotFoundError) as error:
             parser.exit(2, f"python -m rl soup: error: {error}\n")
         return 0

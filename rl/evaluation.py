@@ -63,6 +63,33 @@ def evaluation_score(
     return (robust, elr, -float(row[f"{prefix}E_mpbpe_mm"]))
 
 
+def soup_members(loaded: list[tuple[dict, dict]]) -> list[tuple[dict, dict]]:
+    """Of (index entry, checkpoint) pairs, best first, those a soup averages: the PPO-stage
+    ones whose observation normaliser equals the best of them's (a taught actor's is frozen
+    from the hand-over on: the DAgger stage's candidates differ)."""
+    members = [(e, c) for e, c in loaded if str(c.get("phase", "ppo")) == "ppo"]
+    if not members:
+        return []
+    first = members[0][1]["model"]
+    norm_keys = [k for k in first if k.startswith("obs_norm.")]
+    return [(e, c) for e, c in members if all(torch.equal(c["model"][k], first[k]) for k in norm_keys)]
+
+
+def kept_soup_members(run: str | Path, k: int) -> list[Path]:
+    """``python -m rl soup RUN --top K``: the checkpoints of a run's K best kept evaluations
+    (``top/index.json``, best first) that a soup averages (``soup_members``)."""
+    from rl.policy import CheckpointError, read_checkpoint
+
+    index = Path(run) / "top" / "index.json"
+    if not index.is_file():
+        raise CheckpointError(
+            f"{index}: no such file (a run trained with --rerate-top keeps its best evaluations there)"
+        )
+    entries = json.loads(index.read_text())[:k]
+    loaded = [(e, read_checkpoint(index.parent / e["file"])) for e in entries]
+    return [index.parent / e["file"] for e, _ in soup_members(loaded)]
+
+
 def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
     """The best ``evaluation_score`` of a progress log's evaluation rows (header first),
     over the actor's and the weight average's (``eval_ema/``) evaluations; the run counts
@@ -277,13 +304,7 @@ class Evaluation:
         from rl.policy import average_actors, read_checkpoint
 
         pool = self.top[: self.soup_size]
-        loaded = [(entry, read_checkpoint(self.top_folder / entry["file"])) for entry in pool]
-        members = [(e, c) for e, c in loaded if str(c.get("phase", "ppo")) == "ppo"]
-        if len(members) < 2:
-            return None
-        first = members[0][1]["model"]
-        norm_keys = [k for k in first if k.startswith("obs_norm.")]
-        members = [(e, c) for e, c in members if all(torch.equal(c["model"][k], first[k]) for k in norm_keys)]
+        members = soup_members([(entry, read_checkpoint(self.top_folder / entry["file"])) for entry in pool])
         if len(members) < 2:
             return None
         soup = average_actors([(e["file"], c) for e, c in members])

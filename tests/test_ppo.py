@@ -458,6 +458,10 @@ def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_com
         soup_policy([files[0], tmp_path / "shifted.pt"], tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="two checkpoints or more"):
         soup_policy([files[0]], tmp_path / "bad.pt")
+    # after the fact from a run's kept evaluations: the best K of top/index.json
+    assert rl_main(["soup", str(tmp_path / "run"), "--top", "3", "--out", str(tmp_path / "soup3.pt")]) == 0
+    soup3 = torch.load(tmp_path / "soup3.pt", weights_only=True)
+    assert float(soup3["model"][last][0]) == pytest.approx((2.0 + 3.0 + 7.0) / 3)
     # on the command line: a one-line error naming the file, exit status 2, no traceback
     (tmp_path / "notes.pt").write_text("not a checkpoint")
     for bad, says in (
