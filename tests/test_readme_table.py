@@ -86,6 +86,11 @@ ROWS = [
         "**taught by the QP, the recipe, the machine to itself**",
         "rl:{results}/teacher_hooks_lone_seed1/best.pt",
     ),
+    (
+        "Hooks_punch",
+        "**taught by the QP, the recipe, its soup as `best.pt`, seed 2**",
+        "rl:{results}/teacher_hooks_soup10_seed2/best.pt",
+    ),
     ("Hooks_punch", "`teacher`", "teacher"),
     (
         "Hooks_punch",
