@@ -70,6 +70,11 @@ ROWS = [
         "**taught by the QP, the recipe, the machine to itself**",
         "rl:{results}/teacher_horse_stance_lone_seed5/best.pt",
     ),
+    (
+        "Horse-stance_pose",
+        "**taught by the QP, the recipe, its soup as `best.pt`, seed 10**",
+        "rl:{results}/teacher_horse_stance_soup10_seed10/best.pt",
+    ),
     ("Hooks_punch", "`qp`", "qp"),
     (
         "Hooks_punch",
