@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.exit(2, f"python -m rl {argv[0]}: error: {error}\n")
         return 0
     if argv[:1] == ["soup"]:
-        from rl.policy import CheckpointError, soup_policy
+        from rl.policy import CheckpointError, save_soup, soup_policy
 
         parser = argparse.ArgumentParser(
             prog="python -m rl soup",
@@ -316,13 +316,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.top is not None and (len(args.checkpoints) != 1 or args.top < 2):
             parser.error("--top K takes one run folder and K >= 2")
         try:
-            checkpoints = args.checkpoints
-            if args.top is not None:
+            if args.top is None:
+                print(f"wrote {soup_policy(args.checkpoints, args.out)}")
+            else:
                 from rl.evaluation import kept_soup_members
 
-                checkpoints = kept_soup_members(args.checkpoints[0], args.top)
-                print("members: " + " ".join(p.name for p in checkpoints))
-            print(f"wrote {soup_policy(checkpoints, args.out)}")
+                members = kept_soup_members(args.checkpoints[0], args.top)
+                print("members: " + " ".join(path.name for path, _ in members))
+                print(f"wrote {save_soup([(str(path), c) for path, c in members], args.out)}")
         except (CheckpointError, FileNotFoundError) as error:
             parser.exit(2, f"python -m rl soup: error: {error}\n")
         return 0

@@ -75,9 +75,10 @@ def soup_members(loaded: list[tuple[dict, dict]]) -> list[tuple[dict, dict]]:
     return [(e, c) for e, c in members if all(torch.equal(c["model"][k], first[k]) for k in norm_keys)]
 
 
-def kept_soup_members(run: str | Path, k: int) -> list[Path]:
+def kept_soup_members(run: str | Path, k: int) -> list[tuple[Path, dict]]:
     """``python -m rl soup RUN --top K``: the checkpoints of a run's K best kept evaluations
-    (``top/index.json``, best first) that a soup averages (``soup_members``)."""
+    (``top/index.json``, best first) that a soup averages (``soup_members``), as (file,
+    loaded checkpoint) pairs."""
     from rl.policy import CheckpointError, read_checkpoint
 
     index = Path(run) / "top" / "index.json"
@@ -87,7 +88,7 @@ def kept_soup_members(run: str | Path, k: int) -> list[Path]:
         )
     entries = json.loads(index.read_text())[:k]
     loaded = [(e, read_checkpoint(index.parent / e["file"])) for e in entries]
-    return [index.parent / e["file"] for e, _ in soup_members(loaded)]
+    return [(index.parent / e["file"], c) for e, c in soup_members(loaded)]
 
 
 def best_evaluation(lines: list[str]) -> tuple[float, float, float] | None:
@@ -339,14 +340,13 @@ class Evaluation:
             row = self.measure(controller, seeds, "rerate/", randomised_always=True)
             rated.append((evaluation_score(row, "rerate/", self.randomised), entry, row))
         _, chosen, _ = max(rated, key=lambda r: r[0])
-        soup_score = next((score for score, entry, _ in rated if entry["file"] == "soup.pt"), None)
-        if runner.config.best_soup and soup_score is not None:
+        if runner.config.best_soup and rated[-1][1]["file"] == "soup.pt":  # the soup is rated last
             # the best of several noisy members is rated optimistically on the same seeds (the
             # winner's curse); the soup is one candidate, and out of sample it tracked closer
             # than the member chosen (docs/teacher.md). Only a soup that rates below every
             # member (an average across basins that falls) is passed over.
-            if soup_score >= min(score for score, entry, _ in rated if entry["file"] != "soup.pt"):
-                chosen = next(entry for _, entry, _ in rated if entry["file"] == "soup.pt")
+            if rated[-1][0] >= min(score for score, _, _ in rated[:-1]):
+                chosen = rated[-1][1]
         shutil.copyfile(self.top_folder / chosen["file"], runner.out / "best.pt")
         columns = ["iteration", "source", *(f"eval/{k}" for k in METRICS), *(f"rerate/{k}" for k in METRICS)]
         with (runner.out / "rerate.csv").open("w", newline="") as f:

@@ -189,10 +189,13 @@ def export_policy(checkpoint: str | Path, out: str | Path) -> Path:
     optimiser state) that ``rl:`` / ``residual:`` load, e.g. into ``assets/policies/NAME/``."""
     src = Path(checkpoint)
     src = src / "model.pt" if src.is_dir() else src
-    slim = _slim(read_checkpoint(src))
+    return _save(_slim(read_checkpoint(src)), out)
+
+
+def _save(ckpt: dict, out: str | Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(slim, out)
+    torch.save(ckpt, out)
     return out
 
 
@@ -246,11 +249,12 @@ def soup_policy(checkpoints: list[str | Path], out: str | Path) -> Path:
     """``python -m rl soup A.pt B.pt ... --out FILE.pt``: the checkpoints' actors averaged
     (``average_actors``; the first one's everything else), written slim."""
     paths = [Path(c) / "model.pt" if Path(c).is_dir() else Path(c) for c in checkpoints]
-    soup = average_actors([(str(p), read_checkpoint(p)) for p in paths])
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(_slim(soup), out)
-    return out
+    return save_soup([(str(p), read_checkpoint(p)) for p in paths], out)
+
+
+def save_soup(members: list[tuple[str, dict]], out: str | Path) -> Path:
+    """``average_actors`` of loaded (source, checkpoint) pairs, written slim to ``out``."""
+    return _save(_slim(average_actors(members)), out)
 
 
 class OnnxActorController(PolicyController):

@@ -72,8 +72,8 @@ class TrainConfig:
     # (0: the rerate_top re-rated ones)
     soup_top: int = 0
     # with rerate_soup: best.pt is the soup unless it rates below every member on the re-rating
-    # (docs/teacher.md: out of sample it tracked as close or closer than the member chosen on six
-    # of six runs); off: the soup competes with its members on the re-rating's score
+    # (docs/teacher.md: out of sample it tracked as close or closer than the member chosen on
+    # eight of eight runs); off: the soup competes with its members on the re-rating's score
     best_soup: bool = True
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
