@@ -137,6 +137,19 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "(PBHC, rsl_rl: 0.01)",
     )
     flags.add(
+        "--desired-kl-final",
+        "desired_kl_final",
+        help="the KL target falls geometrically from --desired-kl to this over the budget's end, from "
+        "--kl-anneal-from on (0: --desired-kl throughout); a smaller step late lowers the spread of "
+        "PPO's mostly-noise updates (docs/teacher.md)",
+    )
+    flags.add(
+        "--kl-anneal-from",
+        "kl_anneal_from",
+        help="the fraction of the budget (wall time with --minutes, else --steps) where the KL target "
+        "starts to fall",
+    )
+    flags.add(
         "--critic-lr",
         "ppo.critic_lr",
         help="the critic's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
@@ -245,6 +258,10 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     ):
         if value is not None and value < least:
             parser.error(f"{flag} {value}: at least {least}")
+    if not 0.0 <= built.kl_anneal_from < 1.0:
+        parser.error(f"--kl-anneal-from {built.kl_anneal_from}: a fraction of the budget in [0, 1)")
+    if built.desired_kl_final < 0:
+        parser.error(f"--desired-kl-final {built.desired_kl_final}: must be positive (0: off)")
     for flag, value in (("--minutes", built.minutes), ("--steps", built.max_steps)):
         if value is not None and not value > 0:
             parser.error(f"{flag} {value}: must be positive")

@@ -47,6 +47,20 @@ class PPOConfig:
     critic_hidden: tuple[int, ...] = (768, 512, 128)
 
 
+def annealed_kl(desired_kl: float, final_kl: float, budget_fraction: float, anneal_from: float) -> float:
+    """The KL target at ``budget_fraction`` of a run's budget (wall time or samples): ``desired_kl``
+    until ``anneal_from``, then falling geometrically to ``final_kl`` at the budget's end.
+
+    One PPO update's gradient is ~99 % noise here (benchmarks.ppo_noise), so the KL-adaptive
+    step is mostly a random step of fixed size; as with SGD's learning rate, a smaller step late
+    in the run lowers the spread the walk keeps around where the drift leads (docs/teacher.md).
+    ``final_kl`` <= 0 holds ``desired_kl`` throughout."""
+    if final_kl <= 0 or budget_fraction <= anneal_from:
+        return desired_kl
+    progress = min(1.0, (budget_fraction - anneal_from) / max(1e-9, 1.0 - anneal_from))
+    return desired_kl * (final_kl / desired_kl) ** progress
+
+
 def mlp(sizes: list[int]) -> nn.Sequential:
     layers: list[nn.Module] = []
     for a, b in zip(sizes[:-2], sizes[1:-1], strict=True):

@@ -26,7 +26,7 @@ from rl import checkpoint
 from rl import rewards as R
 from rl.env import EnvConfig, TrackingEnv
 from rl.evaluation import Evaluation
-from rl.ppo import PPO, ActorCritic, PPOConfig
+from rl.ppo import PPO, ActorCritic, PPOConfig, annealed_kl
 from rl.rollouts import dagger_rollouts, ppo_rollouts
 from rl.sampling import START_COLUMNS, AdaptiveSamplingConfig, start_distribution_row
 from rl.spaces import num_actions
@@ -80,6 +80,11 @@ class TrainConfig:
     best_from_ppo: bool = False
     # BeyondMimic's adaptive sampling of episode starts (rl.sampling); off: PBHC's uniform RSI
     adaptive_sampling: bool = False
+    # > 0: PPO's KL target falls geometrically from ppo.desired_kl to this over the budget from
+    # the fraction kl_anneal_from on (rl.ppo.annealed_kl; of the wall time of this call with
+    # minutes, else of max_steps); 0: ppo.desired_kl throughout (PBHC, rsl_rl)
+    desired_kl_final: float = 0.0
+    kl_anneal_from: float = 0.5
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -224,6 +229,7 @@ class Runner:
             "steps_per_s",
             "episode_length",
             "lr",
+            "desired_kl",
             "alpha",
             "theta",
         ]
@@ -266,6 +272,14 @@ class Runner:
             else:
                 obs, critic, batch, lengths, errors = self.collect(obs, critic)
                 t1 = time.perf_counter()
+                if c.desired_kl_final > 0:
+                    if deadline is not None:
+                        end = deadline - self.evaluation.rerate_reserve()
+                        fraction = (t1 - start) / max(1e-9, end - start)
+                    else:
+                        fraction = self.total_steps / c.max_steps
+                    target = annealed_kl(c.ppo.desired_kl, c.desired_kl_final, fraction, c.kl_anneal_from)
+                    self.ppo.config = dataclasses.replace(self.ppo.config, desired_kl=target)
                 stats = self.ppo.update(
                     batch,
                     actor=self.phase == "ppo",
@@ -297,6 +311,7 @@ class Runner:
             )
             if stats is not None:
                 row["lr"] = stats["lr"]
+                row["desired_kl"] = self.ppo.config.desired_kl
                 row.update({k: stats[k] for k in PPO_STATS})
                 mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})

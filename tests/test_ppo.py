@@ -474,3 +474,38 @@ def test_a_wider_soup_keeps_its_members_beside_the_rerated_ones_and_the_soup_com
         message = capsys.readouterr().err
         assert message.startswith("python -m rl soup: error:") and bad.name in message and says in message
     assert not (tmp_path / "bad.pt").exists()
+
+
+def test_the_kl_target_falls_geometrically_over_the_budgets_end_and_the_update_follows_it(tmp_path):
+    """``--desired-kl-final``: the target holds until ``--kl-anneal-from`` of the budget, then falls
+    geometrically to the final value; a run logs the target each PPO update used and leaves
+    the recorded config's starting target alone (a resume anneals from it again)."""
+    from rl.__main__ import parse_command_line
+    from rl.ppo import annealed_kl
+    from rl.train import Runner, TrainConfig
+
+    assert annealed_kl(0.01, 0.001, 0.3, 0.5) == 0.01
+    assert annealed_kl(0.01, 0.001, 0.75, 0.5) == pytest.approx(0.01 * 0.1**0.5)
+    assert annealed_kl(0.01, 0.001, 1.0, 0.5) == pytest.approx(0.001)
+    assert annealed_kl(0.01, 0.0, 0.9, 0.5) == 0.01  # off
+    config, _ = parse_command_line(["slow_squat", "--steps", "64", "--desired-kl-final", "0.002"])
+    assert (config.desired_kl_final, config.kl_anneal_from) == (0.002, 0.5)
+    with pytest.raises(SystemExit):
+        parse_command_line(["slow_squat", "--steps", "64", "--kl-anneal-from", "1.0"])
+
+    config = TrainConfig(
+        motion="slow_squat",
+        num_envs=2,
+        steps_per_env=8,
+        max_steps=64,
+        desired_kl_final=0.001,
+        kl_anneal_from=0.25,
+    )
+    runner = Runner(config, tmp_path / "run")
+    runner.train(progress=False)
+    rows = list(csv.DictReader((tmp_path / "run" / "progress.csv").open()))
+    # the fraction is the samples before each update: 0, 16, 32, 48 of 64
+    expected = [0.01, 0.01, 0.01 * 0.1 ** (1 / 3), 0.01 * 0.1 ** (2 / 3)]
+    assert [float(r["desired_kl"]) for r in rows] == pytest.approx(expected)
+    assert runner.ppo.config.desired_kl == pytest.approx(expected[-1])
+    assert runner.config.ppo.desired_kl == 0.01  # the recorded config keeps the starting target
