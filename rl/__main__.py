@@ -261,7 +261,7 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     if not 0.0 <= built.kl_anneal_from < 1.0:
         parser.error(f"--kl-anneal-from {built.kl_anneal_from}: a fraction of the budget in [0, 1)")
     if built.desired_kl_final < 0:
-        parser.error(f"--desired-kl-final {built.desired_kl_final}: must be positive (0: off)")
+        parser.error(f"--desired-kl-final {built.desired_kl_final}: at least 0 (0: off)")
     for flag, value in (("--minutes", built.minutes), ("--steps", built.max_steps)):
         if value is not None and not value > 0:
             parser.error(f"{flag} {value}: must be positive")

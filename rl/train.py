@@ -216,6 +216,14 @@ class Runner:
         self.ppo.config = dataclasses.replace(self.ppo.config, min_lr=tc.ppo_min_lr)
         self.phase, self.phase_iterations = ("warmup" if tc.critic_warmup > 0 else "ppo"), 0
 
+    def _budget_fraction(self, now: float, start: float, deadline: float | None) -> float:
+        """How much of this call's budget is spent: of the wall time up to where the loop stops
+        for the re-rating (``--minutes``), else of ``max_steps``."""
+        if deadline is None:
+            return self.total_steps / self.config.max_steps
+        end = deadline - self.evaluation.rerate_reserve()
+        return (now - start) / max(1e-9, end - start)
+
     def train(self, progress: bool = True) -> Path:
         c = self.config
         (self.out / "finished.json").unlink(missing_ok=True)  # until this budget is spent
@@ -273,11 +281,7 @@ class Runner:
                 obs, critic, batch, lengths, errors = self.collect(obs, critic)
                 t1 = time.perf_counter()
                 if c.desired_kl_final > 0:
-                    if deadline is not None:
-                        end = deadline - self.evaluation.rerate_reserve()
-                        fraction = (t1 - start) / max(1e-9, end - start)
-                    else:
-                        fraction = self.total_steps / c.max_steps
+                    fraction = self._budget_fraction(t1, start, deadline)
                     target = annealed_kl(c.ppo.desired_kl, c.desired_kl_final, fraction, c.kl_anneal_from)
                     self.ppo.config = dataclasses.replace(self.ppo.config, desired_kl=target)
                 stats = self.ppo.update(
