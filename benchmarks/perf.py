@@ -198,6 +198,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env", action="store_true", help="also time the RL env against raw physics")
     parser.add_argument("--envs", type=int, default=8, help="worlds in the RL env timing")
     parser.add_argument(
+        "--backend",
+        choices=("mujoco", "warp"),
+        default="mujoco",
+        help="with --env: the physics timed (warp: MuJoCo Warp against bare mjw.step, per --worlds)",
+    )
+    parser.add_argument("--device", default="cpu", help="with --backend warp: the warp device (cpu, cuda)")
+    parser.add_argument(
+        "--worlds", type=int, nargs="+", default=[2, 8, 32], help="with --backend warp: the world counts"
+    )
+    parser.add_argument(
         "--train",
         nargs="*",
         metavar="ENVSxSTEPS",
@@ -280,7 +290,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         else:
             print(f"hard-locked IK: skipped ({clip} not found)")
-    if args.env:
+    if args.env and args.backend == "warp":
+        from benchmarks.perf_warp import print_warp
+
+        print_warp(tuple(args.worlds), max(args.steps // 40, 10), args.device)
+    elif args.env:
         e = measure_env(args.envs, repeats=args.repeats)
         print(
             f"\nRL env on slow_squat, {e['num_envs']} worlds, one thread, median of {args.repeats} [env steps/s]"

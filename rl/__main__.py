@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 
 from rl import rewards as R
+from rl.env import BACKENDS
 from rl.spaces import ACTOR_OBS
 from rl.train import Runner, TrainConfig
 from robot.config_flags import ConfigFlags
@@ -225,6 +226,14 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "they fail (off: PBHC's uniform reference state initialisation)",
     )
     flags.add("--workers", "workers", help="env worker processes (the QP labels run in them too)")
+    flags.add(
+        "--backend",
+        "backend",
+        choices=BACKENDS,
+        help="the worlds' physics: MuJoCo on the host, or MuJoCo Warp on --device (the gpu extra; "
+        "position control: not with --residual)",
+    )
+    flags.add("--device", "device", help="with --backend warp: the warp device (cpu, cuda, cuda:1)")
     flags.add("--seed", "seed")
     parser.add_argument(
         "--threads",
@@ -243,6 +252,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         parser.error("give --minutes or --steps")
     if args.teacher and args.residual:
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
+    if args.backend == "warp" and args.residual:
+        parser.error("--backend warp runs position control only; a residual steps the QP's commands")
+    if args.backend == "warp" and (args.workers or 1) > 1:
+        parser.error("--backend warp batches every world on one device; it takes no --workers")
+    if args.backend != "warp" and args.device not in (None, "cpu"):
+        parser.error(f"--device {args.device} needs --backend warp")
     built = flags.build(args)
     for flag, value, least in (
         ("--envs", built.num_envs, 1),

@@ -63,6 +63,10 @@ class EnvConfig:
     # the motion the teacher's QP tracks (a path or name; "": the env's own): e.g. the
     # dynamically feasible version of the clip (``kungfubot motion optimize``); same duration
     teacher_motion: str = ""
+    # the physics engine of the worlds: "mujoco" (sim.batch, one mj_step loop on the host) or
+    # "warp" (sim.warp_batch: MuJoCo Warp on ``device``, position control only)
+    backend: str = "mujoco"
+    device: str = "cpu"
     seed: int = 0
 
 
@@ -75,6 +79,26 @@ def _rot_angle(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
 def _ang_vel(q_now: np.ndarray, q_prev: np.ndarray, dt: float) -> np.ndarray:
     """World-frame angular velocity from two orientations (wxyz) one ``dt`` apart."""
     return rotations.log(rotations.multiply(q_now, rotations.conjugate(q_prev))) / dt
+
+
+BACKENDS = ("mujoco", "warp")
+
+
+def make_batch(worlds: list[World], config: EnvConfig) -> WorldBatch:
+    """The env's physics: ``WorldBatch`` or, with ``backend="warp"``, ``WarpWorldBatch``."""
+    if config.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, not {config.backend!r}")
+    if config.backend == "mujoco":
+        if config.device != "cpu":
+            raise ValueError(f"device {config.device!r} needs backend 'warp' (MuJoCo itself runs on the CPU)")
+        return WorldBatch(worlds)
+    if config.residual:
+        raise ValueError(
+            "the warp backend runs position control only; a residual env steps the QP's commands"
+        )
+    from sim.warp_batch import WarpWorldBatch
+
+    return WarpWorldBatch(worlds, device=config.device)
 
 
 class TrackingEnv:
@@ -90,7 +114,7 @@ class TrackingEnv:
             dr.sample(self.rng, motion.duration) if dr else WorldConfig() for _ in range(c.num_envs)
         ]
         self.worlds = [World(world_config=wc) for wc in self.world_configs]
-        self.batch = WorldBatch(self.worlds)
+        self.batch = make_batch(self.worlds, c)
         self.dt = self.worlds[0].control_dt
         self.ref = motion.resample(self.worlds[0].control_hz)
         self.T = self.ref.num_frames

@@ -86,6 +86,8 @@ class TrainConfig:
     desired_kl_final: float = 0.0
     kl_anneal_from: float = 0.5
     workers: int = 1  # env processes (rl.vec_env); 1: the env runs in the training process
+    backend: str = "mujoco"  # rl.env.BACKENDS: the worlds' physics (warp: MuJoCo Warp on ``device``)
+    device: str = "cpu"  # with backend warp: the warp device ("cpu", "cuda", "cuda:1")
     seed: int = 0
     ppo: PPOConfig = field(default_factory=PPOConfig)
     teacher_config: TeacherConfig = field(default_factory=TeacherConfig)
@@ -130,6 +132,8 @@ class Runner:
             teacher=config.teacher == "qp",
             teacher_motion=config.teacher_motion,
             adaptive_sampling=AdaptiveSamplingConfig() if config.adaptive_sampling else None,
+            backend=config.backend,
+            device=config.device,
             seed=config.seed,
         )
         if config.workers > 1:
