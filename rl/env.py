@@ -67,6 +67,9 @@ class EnvConfig:
     # "warp" (sim.warp_batch: MuJoCo Warp on ``device``, position control only)
     backend: str = "mujoco"
     device: str = "cpu"
+    # with the warp backend's torch env (rl.torch_env): domain randomisation draws from this many
+    # physical parameter sets sampled once (each episode start picks one)
+    dr_bank: int = 1024
     seed: int = 0
 
 
@@ -79,6 +82,35 @@ def _rot_angle(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
 def _ang_vel(q_now: np.ndarray, q_prev: np.ndarray, dt: float) -> np.ndarray:
     """World-frame angular velocity from two orientations (wxyz) one ``dt`` apart."""
     return rotations.log(rotations.multiply(q_now, rotations.conjugate(q_prev))) / dt
+
+
+def reference_terms(ref: RobotMotion, robot, dt: float) -> dict[str, np.ndarray]:
+    """What the env reads of the reference per frame (``ref`` at the control rate): the metric
+    bodies' poses and velocities (world frame), joint and root velocities, and the body masks
+    of the reward terms (``upper``, ``lower``, ``feet``)."""
+    cfg = robot.config
+    bodies, T = cfg.metric_bodies, ref.num_frames
+    pos, rot = robot.body_poses(ref.root_pos, ref.root_quat, ref.dof_pos, bodies)
+    quat = rotations.xyzw_to_wxyz(Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat()).reshape(
+        *rot.shape[:2], 4
+    )
+    ang = np.zeros_like(pos)
+    if T > 1:
+        ang[1:] = _ang_vel(quat[1:], quat[:-1], dt)
+        ang[0] = ang[1]
+    upper = np.array([b in UPPER_BODIES or "shoulder" in b or "elbow" in b for b in bodies])
+    return {
+        "ref_body_pos": pos,
+        "ref_body_quat": quat,
+        "ref_body_vel": np.gradient(pos, dt, axis=0) if T > 1 else np.zeros_like(pos),
+        "ref_body_ang_vel": ang,
+        "ref_dof_vel": ref.dof_vel,  # RobotMotion derives velocities on every access: keep them
+        "ref_root_lin_vel": ref.root_lin_vel,
+        "ref_root_ang_vel": ref.root_ang_vel,
+        "upper": upper,
+        "lower": ~upper,
+        "feet": np.array([b in cfg.feet_bodies for b in bodies]),
+    }
 
 
 BACKENDS = ("mujoco", "warp")
@@ -165,22 +197,8 @@ class TrackingEnv:
 
     # ------------------------------------------------------------------ reference
     def _precompute_reference(self) -> None:
-        ref, robot = self.ref, self.robot
-        bodies = self.cfg.metric_bodies
-        pos, rot = robot.body_poses(ref.root_pos, ref.root_quat, ref.dof_pos, bodies)
-        quat = rotations.xyzw_to_wxyz(Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat())
-        self.ref_body_pos, self.ref_body_quat = pos, quat.reshape(*rot.shape[:2], 4)
-        self.ref_body_vel = np.gradient(pos, self.dt, axis=0) if self.T > 1 else np.zeros_like(pos)
-        ang = np.zeros_like(pos)
-        if self.T > 1:
-            ang[1:] = _ang_vel(self.ref_body_quat[1:], self.ref_body_quat[:-1], self.dt)
-            ang[0] = ang[1]
-        self.ref_body_ang_vel = ang
-        self.ref_dof_vel = ref.dof_vel  # RobotMotion derives velocities on every access: keep them
-        self.ref_root_lin_vel, self.ref_root_ang_vel = ref.root_lin_vel, ref.root_ang_vel
-        self.upper = np.array([b in UPPER_BODIES or "shoulder" in b or "elbow" in b for b in bodies])
-        self.lower = ~self.upper
-        self.feet = np.array([b in self.cfg.feet_bodies for b in bodies])
+        for name, value in reference_terms(self.ref, self.robot, self.dt).items():
+            setattr(self, name, value)
 
     # ------------------------------------------------------------------ episodes
     @property

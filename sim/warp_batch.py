@@ -149,12 +149,160 @@ def _kernels():
     return _KERNELS
 
 
+def physical_rows(world: World) -> dict[str, np.ndarray]:
+    """One world's row of every per-world field: the ``RANDOMISED_FIELDS`` of its model
+    (the actuators with the position gains ``World.step_position`` loads) and its control
+    period's parameters (``delay``, ``seed``, ``noise_scale``, ``pushes``)."""
+    m, cfg, wc = world.model, world.config, world.world_config
+    rows = {name: getattr(m, name).copy() for name in RANDOMISED_FIELDS}
+    act = world.actuator_idx
+    rows["actuator_gainprm"][act, 0] = cfg.kp * world.kp_scale
+    rows["actuator_biasprm"][act, :3] = np.stack(
+        [np.zeros(len(act)), -cfg.kp * world.kp_scale, -cfg.kd * world.kd_scale], axis=1
+    )
+    if len(wc.pushes) > MAX_PUSHES:
+        raise ValueError(f"{len(wc.pushes)} pushes in one world; the warp batch holds {MAX_PUSHES}")
+    pushes = np.zeros((MAX_PUSHES, 5))
+    for p, push in enumerate(wc.pushes):
+        pushes[p] = (push.start, push.duration, *push.force)
+    rows.update(
+        delay=np.array(min(wc.control_delay, world.substeps)),
+        seed=np.array(wc.seed % (2**31)),
+        noise_scale=wc.torque_perturbation * world.effort_limit,
+        pushes=pushes,
+    )
+    return rows
+
+
+PERIOD_FIELDS = ("delay", "seed", "noise_scale", "pushes")
+
+
+class WarpPhysics:
+    """N copies of ``world``'s model on a warp device and the control period's kernels
+    (``run_period``); no host worlds. Per-world fields are written row by row
+    (``write_rows``) or through ``torch_views``.
+
+    ``graph``: capture the control period as a CUDA graph (ignored on the CPU device).
+    """
+
+    def __init__(
+        self,
+        world: World,
+        num_worlds: int,
+        device: str = "cpu",
+        nconmax: int = DEFAULT_NCONMAX,
+        njmax: int = DEFAULT_NJMAX,
+        graph: bool = True,
+    ):
+        wp, mjw = import_warp()
+        self.wp, self.mjw = wp, mjw
+        self.device = wp.get_device(device)
+        n, nu = num_worlds, len(world.actuator_idx)
+        self.num_worlds, self.substeps = n, world.substeps
+        self.njmax, self.nconmax = njmax, nconmax
+        with wp.ScopedDevice(self.device):
+            self.model = mjw.put_model(world.model, batch_sizes=dict.fromkeys(RANDOMISED_FIELDS, n))
+            self.data = mjw.make_data(world.model, nworld=n, nconmax=nconmax, njmax=njmax)
+            self.target = wp.zeros((n, nu), dtype=float)  # the position targets of the next period
+            self.held = wp.zeros((n, nu), dtype=float)  # the last period's, held over the delay
+            self.loaded = wp.zeros(n, dtype=int)  # a target was applied since the reset
+            self.delay = wp.zeros(n, dtype=int)
+            self.seed = wp.zeros(n, dtype=int)
+            self.period = wp.zeros(n, dtype=int)
+            self.noise_scale = wp.zeros((n, len(world.dof_idx)), dtype=float)
+            self.pushes = wp.zeros((n, MAX_PUSHES, 5), dtype=float)
+            self._actuators = wp.array(world.actuator_idx.astype(np.int32), dtype=int)
+            self._dofs = wp.array(world.dof_idx.astype(np.int32), dtype=int)
+        self._pelvis = int(world.pelvis_id)
+        self._graph = None
+        self._use_graph = bool(graph) and self.device.is_cuda
+        self.physics_seconds = 0.0
+
+    def write_rows(self, i: int, rows: dict[str, np.ndarray]) -> None:
+        """Row ``i`` of the named per-world fields (``physical_rows``' keys) from host values;
+        a new episode: the delay's hold and the noise's counter start again."""
+        for name, value in rows.items():
+            _assign_row(getattr(self, name) if name in PERIOD_FIELDS else getattr(self.model, name), i, value)
+        _assign_row(self.loaded, i, np.array(0))
+        _assign_row(self.period, i, np.array(0))
+        _assign_row(self.data.overflow, i, np.array(0))
+
+    def write_state(self, i: int, data) -> None:
+        """Row ``i`` of the device state from a host ``MjData``."""
+        for name in ("qpos", "qvel", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied"):
+            _assign_row(getattr(self.data, name), i, getattr(data, name))
+        _assign_row(self.data.time, i, np.array(data.time))
+
+    def run_period(self) -> None:
+        """One control period on the device from the targets already in ``target``."""
+        wp = self.wp
+        start = time.perf_counter()
+        with wp.ScopedDevice(self.device):
+            if not self._use_graph:
+                self._period_kernels()
+            else:
+                if self._graph is None:
+                    with wp.ScopedCapture() as capture:
+                        self._period_kernels()
+                    self._graph = capture.graph
+                wp.capture_launch(self._graph)
+        self.physics_seconds += time.perf_counter() - start
+
+    def _period_kernels(self) -> None:
+        wp, k, n = self.wp, _kernels(), self.num_worlds
+        d, nu, nj = self.data, self.target.shape[1], self.noise_scale.shape[1]
+        wp.launch(
+            k["perturb_torques"],
+            (n, nj),
+            [self.seed, self.period, self.noise_scale, self._dofs, d.qfrc_applied],
+        )
+        wp.launch(k["count_period"], n, [self.period])
+        for substep in range(self.substeps):
+            wp.launch(
+                k["select_ctrl"],
+                (n, nu),
+                [substep, self.delay, self.loaded, self.held, self.target, self._actuators, d.ctrl],
+            )
+            wp.launch(k["apply_pushes"], n, [d.time, self.pushes, self._pelvis, d.xfrc_applied])
+            self.mjw.step(self.model, d)
+        wp.launch(k["end_period"], (n, nu), [self.target, self.held, self.loaded])
+
+    def check_overflow(self) -> None:
+        """RuntimeError where a world's contacts or constraints outgrew their pools (its
+        physics is then wrong)."""
+        overflow = self.data.overflow.numpy()
+        if overflow.any():
+            worlds = np.flatnonzero(overflow).tolist()
+            raise RuntimeError(
+                f"mujoco_warp pool overflow in worlds {worlds[:8]} (bitmask {int(overflow[worlds[0]])}, "
+                f"mujoco_warp.OverflowType): raise njmax ({self.njmax}) or nconmax ({self.nconmax})"
+            )
+
+    def torch_views(self) -> dict:
+        """Zero-copy torch tensors of the device arrays: the state (``qpos``, ``qvel``,
+        ``sensordata``, ``time``, ``qacc_warmstart``, ``ctrl``, ``qfrc_applied``,
+        ``xfrc_applied``), the period's (``target``, ``loaded``, ``period`` and
+        ``PERIOD_FIELDS``) and the model's ``RANDOMISED_FIELDS`` (vector elements as a last axis)."""
+        wp, d = self.wp, self.data
+        views = {
+            name: wp.to_torch(getattr(d, name))
+            for name in ("qpos", "qvel", "sensordata", "time", "qacc_warmstart", "ctrl", "qfrc_applied")
+        }
+        views["xfrc_applied"] = wp.to_torch(d.xfrc_applied)
+        for name in ("target", "loaded", "period", *PERIOD_FIELDS):
+            views[name] = wp.to_torch(getattr(self, name))
+        for name in RANDOMISED_FIELDS:
+            views[name] = wp.to_torch(getattr(self.model, name))
+        return views
+
+
 class WarpWorldBatch(WorldBatch):
-    """``WorldBatch`` whose physics runs on MuJoCo Warp (``device`` "cpu" or "cuda[:k]").
+    """``WorldBatch`` whose physics runs on MuJoCo Warp (``device`` "cpu" or "cuda[:k]"):
+    the host worlds hold each world's physical parameters and resets; ``read(i)`` copies
+    world ``i`` to the device.
 
     Position control only (``step_position``, the PBHC env's action): a full ``Command``
     per world (the QP, the residual) changes gains every step and stays on ``WorldBatch``.
-    ``graph``: capture the control period as a CUDA graph (ignored on the CPU device).
     """
 
     def __init__(
@@ -165,151 +313,62 @@ class WarpWorldBatch(WorldBatch):
         njmax: int = DEFAULT_NJMAX,
         graph: bool = True,
     ):
-        self._ready = False
+        self.physics = None
         super().__init__(worlds)  # checks the worlds and sizes the host mirrors (it calls read)
-        wp, mjw = import_warp()
-        self.wp, self.mjw = wp, mjw
-        self.device = wp.get_device(device)
-        first = self.worlds[0]
-        n, nu = len(self.worlds), len(first.actuator_idx)
-        self.substeps = first.substeps
         for w in self.worlds:
-            if w.substeps != self.substeps:
+            if w.substeps != self.worlds[0].substeps:
                 raise ValueError("all worlds of a WarpWorldBatch must share one control and physics rate")
-        with wp.ScopedDevice(self.device):
-            self.model = mjw.put_model(first.model, batch_sizes=dict.fromkeys(RANDOMISED_FIELDS, n))
-            self.data = mjw.make_data(first.model, nworld=n, nconmax=nconmax, njmax=njmax)
-            self.njmax, self.nconmax = njmax, nconmax
-            self._target = wp.zeros((n, nu), dtype=float)
-            self._held = wp.zeros((n, nu), dtype=float)
-            self._loaded = wp.zeros(n, dtype=int)
-            self._delay = wp.zeros(n, dtype=int)
-            self._seed = wp.zeros(n, dtype=int)
-            self._period = wp.zeros(n, dtype=int)
-            self._noise_scale = wp.zeros((n, len(first.dof_idx)), dtype=float)
-            self._pushes = wp.zeros((n, MAX_PUSHES, 5), dtype=float)
-            self._actuators = wp.array(first.actuator_idx.astype(np.int32), dtype=int)
-            self._dofs = wp.array(first.dof_idx.astype(np.int32), dtype=int)
-        self._pelvis = int(first.pelvis_id)
-        self._graph = None
-        self._use_graph = bool(graph) and self.device.is_cuda
-        self._ready = True
-        for i in range(n):
+        self.physics = WarpPhysics(self.worlds[0], len(self.worlds), device, nconmax, njmax, graph)
+        for i in range(len(self.worlds)):
             self.read(i)
 
-    # ------------------------------------------------------------------ host -> device
+    @property
+    def model(self):
+        return self.physics.model
+
+    @property
+    def data(self):
+        return self.physics.data
+
+    @property
+    def device(self):
+        return self.physics.device
+
     def read(self, i: int) -> None:
         """Copy world ``i`` (state and physical parameters, after a reset or ``set_physical``)
         into row ``i`` of the device arrays and the host mirrors."""
         super().read(i)
-        if not getattr(self, "_ready", False):
-            return
-        world = self.worlds[i]
-        m, d, cfg = world.model, world.data, world.config
-        gainprm, biasprm = m.actuator_gainprm.copy(), m.actuator_biasprm.copy()
-        act = world.actuator_idx  # the position-control gains World.step_position loads
-        gainprm[act, 0] = cfg.kp * world.kp_scale
-        biasprm[act, 0], biasprm[act, 1], biasprm[act, 2] = (
-            0.0,
-            -cfg.kp * world.kp_scale,
-            -cfg.kd * world.kd_scale,
-        )
-        host = {name: getattr(m, name) for name in RANDOMISED_FIELDS}
-        host["actuator_gainprm"], host["actuator_biasprm"] = gainprm, biasprm
-        for name, value in host.items():
-            _assign_row(getattr(self.model, name), i, value)
-        _assign_row(self.data.overflow, i, np.array(0))
-        for name in ("qpos", "qvel", "qacc_warmstart", "ctrl", "qfrc_applied"):
-            _assign_row(getattr(self.data, name), i, getattr(d, name))
-        _assign_row(self.data.xfrc_applied, i, d.xfrc_applied)
-        _assign_row(self.data.time, i, np.array(d.time))
-        wc = world.world_config
-        _assign_row(self._loaded, i, np.array(0))
-        _assign_row(self._delay, i, np.array(min(wc.control_delay, self.substeps)))
-        _assign_row(self._seed, i, np.array(wc.seed % (2**31)))
-        _assign_row(self._period, i, np.array(0))
-        _assign_row(self._noise_scale, i, wc.torque_perturbation * world.effort_limit)
-        table = np.zeros((MAX_PUSHES, 5))
-        if len(wc.pushes) > MAX_PUSHES:
-            raise ValueError(f"world {i}: {len(wc.pushes)} pushes, the warp batch holds {MAX_PUSHES}")
-        for p, push in enumerate(wc.pushes):
-            table[p] = (push.start, push.duration, *push.force)
-        _assign_row(self._pushes, i, table)
+        if self.physics is not None:
+            world = self.worlds[i]
+            self.physics.write_rows(i, physical_rows(world))
+            self.physics.write_state(i, world.data)
 
-    # ------------------------------------------------------------------ the period
     def step_position(self, q_target: np.ndarray) -> BatchState:
         """One control period of every world under PD on ``q_target`` (N, J) with the
         config gains times each world's scales: ``World.step_position`` on the device."""
-        start = time.perf_counter()
-        self._target.assign(np.asarray(q_target, dtype=np.float32))
-        self.run_period()
-        self.physics_seconds += time.perf_counter() - start
+        physics = self.physics
+        physics.target.assign(np.asarray(q_target, dtype=np.float32))
+        before = physics.physics_seconds
+        physics.run_period()
         self.download()
+        self.physics_seconds += physics.physics_seconds - before
         return self.state()
 
     def step(self, commands):
         raise NotImplementedError("WarpWorldBatch runs position control only (step_position); use WorldBatch")
 
-    def run_period(self) -> None:
-        """One control period on the device from the targets already in ``_target``."""
-        wp = self.wp
-        with wp.ScopedDevice(self.device):
-            if not self._use_graph:
-                self._period_kernels()
-            else:
-                if self._graph is None:
-                    with wp.ScopedCapture() as capture:
-                        self._period_kernels()
-                    self._graph = capture.graph
-                wp.capture_launch(self._graph)
-
-    def _period_kernels(self) -> None:
-        wp, k, n = self.wp, _kernels(), len(self.worlds)
-        d, nu, nj = self.data, self._target.shape[1], self._noise_scale.shape[1]
-        wp.launch(
-            k["perturb_torques"],
-            (n, nj),
-            [self._seed, self._period, self._noise_scale, self._dofs, d.qfrc_applied],
-        )
-        wp.launch(k["count_period"], n, [self._period])
-        for substep in range(self.substeps):
-            wp.launch(
-                k["select_ctrl"],
-                (n, nu),
-                [substep, self._delay, self._loaded, self._held, self._target, self._actuators, d.ctrl],
-            )
-            wp.launch(k["apply_pushes"], n, [d.time, self._pushes, self._pelvis, d.xfrc_applied])
-            self.mjw.step(self.model, d)
-        wp.launch(k["end_period"], (n, nu), [self._target, self._held, self._loaded])
-
     def download(self) -> None:
-        """Copy the device state into the host mirrors that ``state()`` reads; RuntimeError
-        where a world's contacts or constraints outgrew their pools (its physics is wrong)."""
-        d = self.data
-        overflow = d.overflow.numpy()
-        if overflow.any():
-            worlds = np.flatnonzero(overflow).tolist()
-            raise RuntimeError(
-                f"mujoco_warp pool overflow in worlds {worlds[:8]} (bitmask {int(overflow[worlds[0]])}, "
-                f"mujoco_warp.OverflowType): raise njmax ({self.njmax}) or nconmax ({self.nconmax})"
-            )
+        """Copy the device state into the host mirrors that ``state()`` reads (RuntimeError
+        on a pool overflow)."""
+        self.physics.check_overflow()
+        d = self.physics.data
         self._time[:] = d.time.numpy()
         self._qpos[:] = d.qpos.numpy()
         self._qvel[:] = d.qvel.numpy()
         self._sensors[:] = d.sensordata.numpy()
 
-    # ------------------------------------------------------------------ read-out
     def torch_views(self) -> dict:
-        """Zero-copy torch tensors of the device's ``qpos``, ``qvel``, ``sensordata``,
-        ``time`` and the position targets (N, J) the next ``run_period`` applies."""
-        wp = self.wp
-        return {
-            "qpos": wp.to_torch(self.data.qpos),
-            "qvel": wp.to_torch(self.data.qvel),
-            "sensordata": wp.to_torch(self.data.sensordata),
-            "time": wp.to_torch(self.data.time),
-            "target": wp.to_torch(self._target),
-        }
+        return self.physics.torch_views()
 
 
 def _assign_row(array, i: int, value) -> None:
