@@ -1,12 +1,13 @@
-"""``kungfubot perf --env --backend warp``: the MuJoCo Warp batch against bare ``mjw.step``.
+"""``kungfubot perf --env --backend warp``: the MuJoCo Warp worlds against bare ``mjw.step``.
 
 Per world count, in one run on the same device: bare ``mujoco_warp.step`` of the batch's
-own model and data (the decimation's substeps, constant controls), the batch's control
-period (``WarpWorldBatch.run_period``: delay, noise, pushes and the substeps) without and,
-on a CUDA device, with graph capture, the period plus the host read-out
-(``step_position``), and the RL env (``rl.env.TrackingEnv`` with ``backend="warp"``: the
-numpy env over the warp batch, random actions). Env steps/s are worlds x control steps
-per second; the first call of each (kernel loading, graph capture) is not timed.
+own model and data (the decimation's substeps, constant controls), the control period
+(``WarpPhysics.run_period``: delay, noise, pushes and the substeps) without and, on a CUDA
+device, with graph capture, the torch env (``rl.torch_env.TorchTrackingEnv``: read-out,
+PBHC's rewards, resets and observations on the device; random actions) and the numpy env
+over the same worlds (``rl.env.TrackingEnv`` with ``backend="warp"``: one host ``World``
+per world, so only up to ``--worlds`` 64). Env steps/s are worlds x control steps per
+second; the first call of each (kernel loading, graph capture) is not timed.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
+
+NUMPY_ENV_MAX_WORLDS = 64  # the numpy env compiles a host World per world
 
 
 def _timed(fn, steps: int, sync) -> float:
@@ -32,48 +35,53 @@ def measure_warp(
     device: str = "cpu",
     motion_name: str = "slow_squat",
 ) -> list[dict]:
+    import torch
+
     from motion.io import load_motion
     from rl.env import EnvConfig, TrackingEnv
-    from sim.warp_batch import WarpWorldBatch, import_warp
+    from rl.torch_env import TorchTrackingEnv
+    from sim.warp_batch import WarpPhysics, import_warp
     from sim.world import World
 
     wp, mjw = import_warp()
     motion = load_motion(motion_name)
+    host = World()
+    host.reset(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0])
     rows = []
     for n in world_counts:
-        worlds = [World() for _ in range(n)]
-        for world in worlds:
-            world.reset(motion.root_pos[0], motion.root_quat[0], motion.dof_pos[0])
-        batch = WarpWorldBatch(worlds, device=device, graph=False)
-        row: dict = {"worlds": n, "device": device, "substeps": batch.substeps}
-        sync = wp.synchronize_device if batch.device.is_cuda else (lambda *_: None)
-        target = np.repeat(motion.dof_pos[:1], n, axis=0)
-        batch._target.assign(target.astype(np.float32))
+        env = TorchTrackingEnv(motion, EnvConfig(num_envs=n, backend="warp", device=device))
+        env.reset()
+        physics = env.physics
+        sync = wp.synchronize_device if physics.device.is_cuda else (lambda *_: None)
+        row: dict = {"worlds": n, "device": device, "substeps": physics.substeps}
 
-        def bare(batch=batch):
-            with wp.ScopedDevice(batch.device):
-                for _ in range(batch.substeps):
-                    mjw.step(batch.model, batch.data)
+        def bare(physics=physics):
+            with wp.ScopedDevice(physics.device):
+                for _ in range(physics.substeps):
+                    mjw.step(physics.model, physics.data)
 
         row["bare"] = n * steps / _timed(bare, steps, sync)
-        row["period"] = n * steps / _timed(batch.run_period, steps, sync)
-        if batch.device.is_cuda:
-            graphed = WarpWorldBatch(worlds, device=device, graph=True)
-            graphed._target.assign(target.astype(np.float32))
+        row["period"] = n * steps / _timed(physics.run_period, steps, sync)
+        if physics.device.is_cuda:
+            graphed = WarpPhysics(host, n, device, graph=True)
             row["period_graph"] = n * steps / _timed(graphed.run_period, steps, sync)
-        row["step_position"] = (
-            n * steps / _timed(lambda batch=batch, target=target: batch.step_position(target), steps, sync)
-        )
-        env = TrackingEnv(motion, EnvConfig(num_envs=n, backend="warp", device=device))
-        env.reset()
-        rng = np.random.default_rng(0)
-        actions = rng.normal(scale=0.3, size=(steps + 1, n, env.cfg.num_dof))
+        actions = torch.randn((steps + 1, n, env.cfg.num_dof), device=env.device) * 0.3
         count = iter(range(steps + 1))
 
-        def env_step(env=env, actions=actions, count=count):
+        def torch_step(env=env, actions=actions, count=count):
             env.step(actions[next(count)])
 
-        row["env"] = n * steps / _timed(env_step, steps, sync)
+        row["torch_env"] = n * steps / _timed(torch_step, steps, sync)
+        if n <= NUMPY_ENV_MAX_WORLDS:
+            numpy_env = TrackingEnv(motion, EnvConfig(num_envs=n, backend="warp", device=device))
+            numpy_env.reset()
+            host_actions = np.random.default_rng(0).normal(scale=0.3, size=(steps + 1, n, env.cfg.num_dof))
+            host_count = iter(range(steps + 1))
+
+            def numpy_step(env=numpy_env, actions=host_actions, count=host_count):
+                env.step(actions[next(count)])
+
+            row["numpy_env"] = n * steps / _timed(numpy_step, steps, sync)
         rows.append(row)
     return rows
 
@@ -81,17 +89,17 @@ def measure_warp(
 def print_warp(world_counts: tuple[int, ...], steps: int, device: str) -> None:
     rows = measure_warp(world_counts, steps, device)
     print(
-        f"\nMuJoCo Warp on {device}, from slow_squat's first frame, {steps} control steps of"
+        f"\nMuJoCo Warp on {device}, slow_squat, {steps} control steps of"
         f" {rows[0]['substeps']} substeps [env steps/s] (ratio to bare mjw.step)"
     )
     columns = [("bare", "bare mjw.step"), ("period", "control period"), ("period_graph", "period, graph")]
-    columns += [("step_position", "period + read-out"), ("env", "RL env (numpy)")]
+    columns += [("torch_env", "torch env"), ("numpy_env", "numpy env")]
     print(f"{'worlds':>7}" + "".join(f"{label:>20}" for _, label in columns))
     for row in rows:
         cells = []
         for key, _ in columns:
-            if key not in row:
-                cells.append(f"{'n/a (no CUDA)':>20}")
-            else:
+            if key in row:
                 cells.append(f"{row[key]:>11.0f} ({row[key] / row['bare']:.2f})")
+            else:
+                cells.append("n/a (no CUDA)" if key == "period_graph" else f"n/a (> {NUMPY_ENV_MAX_WORLDS})")
         print(f"{row['worlds']:>7}" + "".join(f"{c:>20}" for c in cells))

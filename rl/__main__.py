@@ -254,6 +254,10 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
     if args.backend == "warp" and args.residual:
         parser.error("--backend warp runs position control only; a residual steps the QP's commands")
+    if args.backend == "warp" and args.teacher:
+        parser.error(
+            "--backend warp trains PBHC's PPO on the device; the QP teacher runs on the host (not yet)"
+        )
     if args.backend == "warp" and (args.workers or 1) > 1:
         parser.error("--backend warp batches every world on one device; it takes no --workers")
     if args.backend != "warp" and args.device not in (None, "cpu"):

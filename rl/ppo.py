@@ -140,8 +140,9 @@ def gae(
     step's transition (1 where the episode truly ended, not on time-outs).
     Returns advantages and returns, both (T, N, K)."""
     steps = rewards.shape[0]
-    adv = np.zeros_like(rewards)
-    running = np.zeros_like(last_values)
+    zeros_like = torch.zeros_like if isinstance(rewards, torch.Tensor) else np.zeros_like  # either kind
+    adv = zeros_like(rewards)
+    running = zeros_like(last_values)
     for t in reversed(range(steps)):
         next_values = last_values if t == steps - 1 else values[t + 1]
         not_done = (1.0 - dones[t])[:, None]

@@ -28,6 +28,7 @@ def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
     episode_lengths, errors = [], []
     timing, clock = runner.timing, time.perf_counter
     kickstart = runner.kickstarting
+    on_device = getattr(runner.env, "on_device", False)  # rl.torch_env: tensors in and out
     if kickstart:
         buf["labels"] = []
     for _ in range(steps):
@@ -36,7 +37,7 @@ def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
             buf["labels"].append(torch.from_numpy(runner.env.teacher_actions()).float())
             timing["teacher"] += clock() - t0
             t0 = clock()
-        o, co = torch.from_numpy(obs), torch.from_numpy(critic)
+        o, co = torch.as_tensor(obs), torch.as_tensor(critic)
         with torch.no_grad():
             if not runner.frozen_obs_norm:
                 model.obs_norm.update(o)
@@ -46,14 +47,16 @@ def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
             action = dist.sample()
             values = model.value_normalized(co)
         t1, physics = clock(), runner.env.batch.physics_seconds
-        next_obs, next_critic, rewards, dones, info = runner.env.step(action.numpy().astype(float))
+        next_obs, next_critic, rewards, dones, info = runner.env.step(
+            action if on_device else action.numpy().astype(float)
+        )
         t2 = clock()
-        rewards = rewards.copy()
+        rewards = rewards.clone() if on_device else rewards.copy()
         time_outs = info["time_outs"]
         if time_outs.any():  # a time-out is not a failure: bootstrap from the state it reached
             with torch.no_grad():
-                boot = model.value(torch.from_numpy(info["terminal_critic_obs"])).numpy()
-            rewards[time_outs] += runner.config.ppo.gamma * boot
+                boot = model.value(torch.as_tensor(info["terminal_critic_obs"]))
+            rewards[time_outs] += runner.config.ppo.gamma * (boot if on_device else boot.numpy())
         physics = runner.env.batch.physics_seconds - physics
         timing["physics"] += physics
         timing["env"] += t2 - t1 - physics
@@ -68,21 +71,28 @@ def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
         ):
             buf[key].append(value)
         buf["logp"].append(dist.log_prob(action).sum(-1))
-        buf["rewards"].append(torch.from_numpy(rewards))
-        buf["dones"].append(torch.from_numpy(dones.astype(np.float32)))
-        episode_lengths += list(info["episode_steps"][dones])
+        buf["rewards"].append(torch.as_tensor(rewards))
+        buf["dones"].append(dones.float() if on_device else torch.from_numpy(dones.astype(np.float32)))
+        episode_lengths += info["episode_steps"][dones].tolist()
         errors.append(info["errors"])
         obs, critic = next_obs, next_critic
     with torch.no_grad():
-        last_values = model.value(torch.from_numpy(critic)).numpy()
+        last_values = model.value(torch.as_tensor(critic))
     stacked = {k: torch.stack(v) for k, v in buf.items()}
-    adv, ret = gae(
-        stacked["rewards"].numpy(), stacked["values"].numpy(), last_values, stacked["dones"].numpy(),
-        runner.config.ppo.gamma, runner.config.ppo.lam,
-    )  # fmt: skip
+    if on_device:
+        adv, ret = gae(
+            stacked["rewards"], stacked["values"], last_values, stacked["dones"],
+            runner.config.ppo.gamma, runner.config.ppo.lam,
+        )  # fmt: skip
+    else:
+        adv, ret = gae(
+            stacked["rewards"].numpy(), stacked["values"].numpy(), last_values.numpy(), stacked["dones"].numpy(),
+            runner.config.ppo.gamma, runner.config.ppo.lam,
+        )  # fmt: skip
+        adv, ret = torch.from_numpy(adv), torch.from_numpy(ret)
     flat = {k: v.reshape(steps * n, *v.shape[2:]) for k, v in stacked.items()}
-    flat["advantages"] = torch.from_numpy(adv.reshape(steps * n, -1)).float()
-    flat["returns"] = torch.from_numpy(ret.reshape(steps * n, -1)).float()
+    flat["advantages"] = adv.reshape(steps * n, -1).float()
+    flat["returns"] = ret.reshape(steps * n, -1).float()
     mean_errors = {k: float(np.mean([e[k] for e in errors])) for k in errors[0]}
     return obs, critic, flat, episode_lengths, mean_errors
 

@@ -140,10 +140,15 @@ class Runner:
             from rl.vec_env import ParallelTrackingEnv
 
             self.env = ParallelTrackingEnv(config.motion, env_config, config.workers)
+        elif config.backend == "warp":
+            from rl.torch_env import TorchTrackingEnv
+
+            self.env = TorchTrackingEnv(motion, env_config)
         else:
             self.env = TrackingEnv(motion, env_config)
         env = self.env
         self.model = ActorCritic(env.obs_dim, env.critic_dim, num_actions(), env.num_terms, config.ppo)
+        self.model.to(getattr(env, "device", "cpu"))  # the torch env's device: PPO beside its worlds
         self.ppo = PPO(self.model, config.ppo)
         self.iteration, self.total_steps = 0, 0
         # "dagger" (cloning the teacher), "warmup" (PPO moving only the critic), "ppo"
@@ -321,7 +326,7 @@ class Runner:
                 row["lr"] = stats["lr"]
                 row["desired_kl"] = self.ppo.config.desired_kl
                 row.update({k: stats[k] for k in PPO_STATS})
-                mean_rewards = batch["rewards"].mean(0).numpy() / self.env.dt
+                mean_rewards = batch["rewards"].mean(0).cpu().numpy() / self.env.dt
                 row.update({f"reward/{k}": float(v) for k, v in zip(R.TERM_NAMES, mean_rewards, strict=True)})
             row.update({f"sigma/{k}": self.env.sigma.sigma[k] for k in R.TRACKING_TERMS})
             if c.eval_every and self.iteration % c.eval_every == 0:

@@ -67,8 +67,8 @@ def _random_step(rng, n=6, bodies=24, joints=23):
 
 @pytest.mark.parametrize("frame", R.BODY_POS_FRAMES)
 def test_the_torch_reward_terms_are_the_numpy_ones(frame):
-    from robot.config import load_robot_config
     from rl import torch_env as T
+    from robot.config import load_robot_config
 
     cfg = load_robot_config()
     rng = np.random.default_rng(1)
@@ -87,7 +87,9 @@ def test_the_torch_reward_terms_are_the_numpy_ones(frame):
     tl = {k: torch.as_tensor(v) for k, v in limits.items()}
     sigma = R.AdaptiveSigma()
     errors = R.tracking_errors(s, upper, ~upper, feet, frame)
-    terrors = T.tracking_errors(ts, torch.as_tensor(upper), torch.as_tensor(~upper), torch.as_tensor(feet), frame)
+    terrors = T.tracking_errors(
+        ts, torch.as_tensor(upper), torch.as_tensor(~upper), torch.as_tensor(feet), frame
+    )
     for name in errors:
         np.testing.assert_allclose(terrors[name].numpy(), errors[name], rtol=1e-10, err_msg=name)
     pen, tpen = R.penalties(s, limits), T.penalties(ts, tl)
@@ -138,7 +140,9 @@ def test_the_torch_env_observes_and_rewards_as_the_numpy_env(actor_obs, frame):
         np.testing.assert_array_equal(done_b.numpy(), done_a)
         resets += int(done_a.sum())
         if info_a["terminal_critic_obs"] is not None:
-            np.testing.assert_allclose(info_b["terminal_critic_obs"].numpy(), info_a["terminal_critic_obs"], atol=5e-3)
+            np.testing.assert_allclose(
+                info_b["terminal_critic_obs"].numpy(), info_a["terminal_critic_obs"], atol=5e-3
+            )
         np.testing.assert_allclose(obs_b.numpy(), obs_a, atol=5e-3)
         np.testing.assert_allclose(critic_b.numpy(), critic_a, atol=5e-3)
         np.testing.assert_allclose(rew_b.numpy(), rew_a, atol=5e-4, rtol=2e-3)
@@ -156,13 +160,16 @@ def test_domain_randomisation_draws_each_reset_from_the_bank():
     from sim.warp_batch import RANDOMISED_FIELDS
 
     env = TorchTrackingEnv(
-        _squat(), EnvConfig(num_envs=4, backend="warp", domain_randomization=DomainRandomization(), dr_bank=16)
+        _squat(),
+        EnvConfig(num_envs=4, backend="warp", domain_randomization=DomainRandomization(), dr_bank=16),
     )
     _, critic = env.reset()
     picks = env.bank_index.clone()
     for name in RANDOMISED_FIELDS:
         np.testing.assert_allclose(
-            env.views[name].numpy(), env.bank.fields[name][picks].numpy().reshape(env.views[name].shape), rtol=1e-6
+            env.views[name].numpy(),
+            env.bank.fields[name][picks].numpy().reshape(env.views[name].shape),
+            rtol=1e-6,
         )
     np.testing.assert_allclose(critic[:, -8:].numpy(), env.bank.physical[picks].numpy(), rtol=1e-6)
     assert len(set(env.bank.physical[:, 0].tolist())) == 16  # the bank's frictions differ

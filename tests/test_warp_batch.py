@@ -197,11 +197,20 @@ def test_the_tracking_env_on_warp_observes_and_rewards_as_on_mujoco():
 def test_a_tiny_warp_training_runs_end_to_end(tmp_path):
     import csv
 
-    from rl.__main__ import train_main
+    from rl.__main__ import parse_command_line
+    from rl.torch_env import TorchTrackingEnv
+    from rl.train import Runner
 
     argv = ["slow_squat", "--backend", "warp", "--device", "cpu", "--envs", "2", "--steps-per-env", "16"]
-    assert train_main([*argv, "--steps", "64", "--out", str(tmp_path)]) == 0
+    config, _ = parse_command_line([*argv, "--eval-every", "2", "--steps", "64"])
+    runner = Runner(config, tmp_path)
+    assert isinstance(runner.env, TorchTrackingEnv)  # PBHC's PPO beside the worlds, on their device
+    try:
+        runner.train()
+    finally:
+        runner.close()
     rows = list(csv.DictReader((tmp_path / "progress.csv").open()))
     assert [int(r["total_steps"]) for r in rows] == [32, 64]
     assert all(np.isfinite(float(r["value_loss"])) for r in rows)
-    assert (tmp_path / "model.pt").exists()
+    assert rows[-1]["eval/elr"] != ""  # evaluated in the host MuJoCo, as every run
+    assert (tmp_path / "model.pt").exists() and runner.env.physics.physics_seconds > 0
