@@ -69,9 +69,8 @@ class TorchTrackingEnv:
         host = World()
         self.physics = WarpPhysics(host, c.num_envs, c.device)
         self.batch = self.physics  # physics_seconds, as TrackingEnv.batch has it
-        self.device = dev = torch.device("cuda" if self.physics.device.is_cuda else "cpu")
-        if self.physics.device.is_cuda:
-            dev = self.device = torch.device(f"cuda:{self.physics.device.ordinal}")
+        cuda = self.physics.device.is_cuda
+        self.device = dev = torch.device(f"cuda:{self.physics.device.ordinal}" if cuda else "cpu")
         self.views = self.physics.torch_views()
         self.dt = host.control_dt
         self.ref = motion.resample(host.control_hz)
@@ -206,7 +205,16 @@ class TorchTrackingEnv:
             v[name][envs] = self.bank.fields[name][b].to(v[name].dtype).reshape(v[name][envs].shape)
         seeds = self.seed_rng.integers(2**31, size=count)
         v["seed"][envs] = torch.as_tensor(seeds, dtype=v["seed"].dtype, device=self.device)
-        for name in ("loaded", "period", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "time"):
+        for name in (
+            "loaded",
+            "period",
+            "qacc_warmstart",
+            "ctrl",
+            "qfrc_applied",
+            "xfrc_applied",
+            "time",
+            "overflow",
+        ):
             v[name][envs] = 0
         self.physical[envs] = self.bank.physical[b]
         v["qpos"][envs] = self.reset_qpos[k]
@@ -214,8 +222,7 @@ class TorchTrackingEnv:
         # the reset worlds' read-out at their new state (World.reset's mj_forward); the others
         # keep the read-out of the step they just made
         keep = {name: v[name].clone() for name in ("sensordata", "qacc_warmstart")}
-        with self.physics.wp.ScopedDevice(self.physics.device):
-            self.physics.mjw.forward(self.physics.model, self.physics.data)
+        self.physics.forward()
         others = torch.ones(c.num_envs, dtype=torch.bool, device=self.device)
         others[envs] = False
         for name, before in keep.items():

@@ -214,7 +214,7 @@ class WarpPhysics:
             self._actuators = wp.array(world.actuator_idx.astype(np.int32), dtype=int)
             self._dofs = wp.array(world.dof_idx.astype(np.int32), dtype=int)
         self._pelvis = int(world.pelvis_id)
-        self._graph = None
+        self._graph, self._warm = None, False
         self._use_graph = bool(graph) and self.device.is_cuda
         self.physics_seconds = 0.0
 
@@ -234,12 +234,16 @@ class WarpPhysics:
         _assign_row(self.data.time, i, np.array(data.time))
 
     def run_period(self) -> None:
-        """One control period on the device from the targets already in ``target``."""
+        """One control period on the device from the targets already in ``target``. On a
+        CUDA device the first period runs as is (it loads mujoco_warp's kernels), the second
+        is captured as a graph and every later one replays it; all on torch's current stream,
+        so tensors written through ``torch_views`` are ordered with the kernels."""
         wp = self.wp
         start = time.perf_counter()
-        with wp.ScopedDevice(self.device):
-            if not self._use_graph:
+        with self.scope():
+            if not self._use_graph or not self._warm:
                 self._period_kernels()
+                self._warm = True
             else:
                 if self._graph is None:
                     with wp.ScopedCapture() as capture:
@@ -247,6 +251,26 @@ class WarpPhysics:
                     self._graph = capture.graph
                 wp.capture_launch(self._graph)
         self.physics_seconds += time.perf_counter() - start
+
+    def forward(self) -> None:
+        """``mj_forward`` of every world (the read-out at the current state)."""
+        with self.scope():
+            self.mjw.forward(self.model, self.data)
+
+    def scope(self):
+        """The device, and on CUDA torch's current stream, for warp's launches."""
+        import contextlib
+
+        stack = contextlib.ExitStack()
+        stack.enter_context(self.wp.ScopedDevice(self.device))
+        if self.device.is_cuda:
+            import torch
+
+            stream = self.wp.stream_from_torch(
+                torch.cuda.current_stream(torch.device(f"cuda:{self.device.ordinal}"))
+            )
+            stack.enter_context(self.wp.ScopedStream(stream))
+        return stack
 
     def _period_kernels(self) -> None:
         wp, k, n = self.wp, _kernels(), self.num_worlds
@@ -281,12 +305,21 @@ class WarpPhysics:
     def torch_views(self) -> dict:
         """Zero-copy torch tensors of the device arrays: the state (``qpos``, ``qvel``,
         ``sensordata``, ``time``, ``qacc_warmstart``, ``ctrl``, ``qfrc_applied``,
-        ``xfrc_applied``), the period's (``target``, ``loaded``, ``period`` and
+        ``xfrc_applied``, ``overflow``), the period's (``target``, ``loaded``, ``period`` and
         ``PERIOD_FIELDS``) and the model's ``RANDOMISED_FIELDS`` (vector elements as a last axis)."""
         wp, d = self.wp, self.data
         views = {
             name: wp.to_torch(getattr(d, name))
-            for name in ("qpos", "qvel", "sensordata", "time", "qacc_warmstart", "ctrl", "qfrc_applied")
+            for name in (
+                "qpos",
+                "qvel",
+                "sensordata",
+                "time",
+                "qacc_warmstart",
+                "ctrl",
+                "qfrc_applied",
+                "overflow",
+            )
         }
         views["xfrc_applied"] = wp.to_torch(d.xfrc_applied)
         for name in ("target", "loaded", "period", *PERIOD_FIELDS):
