@@ -46,6 +46,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
     parser.add_argument("--out", type=Path, default=Path("runs/train"))
     parser.add_argument("--resume", type=Path, help="a previous --out folder to continue")
     parser.add_argument(
+        "--reseed",
+        type=int,
+        help="with --resume: new random streams from this seed (a copy of a run folder with its "
+        "handover.pt as model.pt, resumed with another seed, is a second PPO branch of the same clone)",
+    )
+    parser.add_argument(
         "--dr",
         action=argparse.BooleanOptionalAction,
         help="domain randomisation, resampled at every episode start (default: on with --teacher, "
@@ -248,6 +254,8 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
             **{flag.lstrip("-").replace("-", "_"): value for flag, value in TEACHER_RECIPE.items()}
         )
         args = parser.parse_args(argv)
+    if args.reseed is not None and args.resume is None:
+        parser.error("--reseed needs --resume (it gives a resumed run new random streams)")
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes or --steps")
     if args.teacher and args.residual:
@@ -305,6 +313,11 @@ def train_main(argv: list[str] | None = None) -> int:
     if args.resume:
         runner.load(args.resume / "model.pt")
         print(f"resumed {args.resume}: iteration {runner.iteration}, {runner.total_steps} steps")
+        if args.reseed is not None:
+            from rl.checkpoint import reseed
+
+            reseed(runner, args.reseed)
+            print(f"reseeded: random streams of seed {args.reseed}")
     with (out / "command.txt").open("a") as f:  # every command that contributed to this run
         f.write("kungfubot train " + " ".join(argv if argv is not None else sys.argv[1:]) + "\n")
     try:

@@ -15,6 +15,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 from robot.config import robot_name
@@ -74,6 +75,17 @@ def set_rng_states(runner: Runner, states: dict) -> None:
     torch.set_rng_state(states["torch"])
     if "env" in states and getattr(runner.env, "rng", None) is not None:
         runner.env.rng.bit_generator.state = states["env"]
+
+
+def reseed(runner: Runner, seed: int) -> None:
+    """New random streams for a resumed run (``--reseed``): the training's, torch's and the
+    env's generators (set in place: the env's start sampler draws from the same one), as a
+    fresh run of ``seed`` seeds them. Two resumes of one checkpoint with different seeds are
+    two branches of the same policy (a hand-over's ``handover.pt``)."""
+    runner.rng.bit_generator.state = np.random.default_rng(seed + 1).bit_generator.state
+    torch.manual_seed(seed)
+    if getattr(runner.env, "rng", None) is not None:
+        runner.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
 
 
 def base_qp_record(runner: Runner) -> str:

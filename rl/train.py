@@ -343,6 +343,8 @@ class Runner:
                 if budget or time.perf_counter() >= dagger_deadline:
                     self._handover()
                     obs, critic = self.env.reset()  # PPO's rollouts start from fresh episodes
+                    # the clone as PPO gets it: `--resume` of a copy with `--reseed` branches it
+                    checkpoint.save(self, self.out / "handover.pt")
             elif self.phase == "warmup" and self.phase_iterations >= tc.critic_warmup:
                 self.phase, self.phase_iterations = "ppo", 0
         bar.close()

@@ -349,3 +349,33 @@ def test_the_teacher_recipe_sets_its_flags_unless_the_command_line_gives_them():
     assert short.num_envs == 4 and short.body_pos_frame == "world"
     # PPO's passes over a batch: PBHC's 5 unless given
     assert taught.ppo.epochs == 5 and config("--teacher", "qp", "--ppo-epochs", "2").ppo.epochs == 2
+
+
+def test_a_handover_checkpoint_branches_into_reseeded_ppo_runs(tmp_path):
+    """The hand-over saves ``handover.pt``; copies of the run resumed from it with ``--reseed``
+    are PPO branches of the same clone: the same weights at the start, the same result for the
+    same seed, different ones for different seeds."""
+    import shutil
+
+    from rl.__main__ import train_main
+
+    tiny = "--envs 2 --steps-per-env 24 --teacher-samples 96 --eval-every 0 --rerate-top 0 --critic-warmup 1"
+    run = tmp_path / "run"
+    argv = ["slow_squat", "--teacher", "qp", "--no-dr", *tiny.split(), "--seed", "3"]
+    assert train_main([*argv, "--steps", "144", "--out", str(run)]) == 0
+    handover = torch.load(run / "handover.pt", weights_only=True)
+    assert handover["phase"] in ("warmup", "ppo") and handover["labels"] >= 96
+
+    def branch(name: str, seed: int) -> dict:
+        folder = tmp_path / name
+        shutil.copytree(run, folder)
+        shutil.copy(folder / "handover.pt", folder / "model.pt")
+        (folder / "progress.csv").unlink()
+        assert train_main([*argv, "--steps", "240", "--resume", str(folder), "--reseed", str(seed)]) == 0
+        return torch.load(folder / "model.pt", weights_only=True)["model"]
+
+    a, a_again, b = branch("a", 1), branch("a_again", 1), branch("b", 2)
+    moved = [k for k in a if k.startswith("actor") and not torch.equal(a[k], handover["model"][k])]
+    assert moved  # PPO moved the actor from the clone
+    assert all(torch.equal(a[k], a_again[k]) for k in a)  # one seed, one branch
+    assert any(not torch.equal(a[k], b[k]) for k in moved)  # another seed, another branch
