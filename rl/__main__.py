@@ -262,9 +262,11 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         parser.error("--teacher trains a plain policy; it cannot be combined with --residual")
     if args.backend == "warp" and args.residual:
         parser.error("--backend warp runs position control only; a residual steps the QP's commands")
-    if args.backend == "warp" and args.teacher:
+    if args.backend == "warp" and args.teacher and args.resume is None:
         parser.error(
-            "--backend warp trains PBHC's PPO on the device; the QP teacher runs on the host (not yet)"
+            "--backend warp runs PBHC's PPO on the device and the QP teacher runs on the host: run DAgger "
+            "with the default backend, then --resume a copy of the run folder with its handover.pt as "
+            "model.pt and --backend warp (docs/performance.md)"
         )
     if args.backend == "warp" and (args.workers or 1) > 1:
         parser.error("--backend warp batches every world on one device; it takes no --workers")

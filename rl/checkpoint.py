@@ -121,6 +121,13 @@ def load(runner: Runner, path: Path) -> None:
     ckpt = read_checkpoint(path)
     check_robot(str(ckpt.get("robot", "g1")), str(path))
     check_same_rewards(runner, json.loads(ckpt["config"]), path)
+    if runner.config.backend == "warp" and runner.config.teacher and str(ckpt.get("phase")) == "dagger":
+        raise ValueError(
+            f"{path}: a DAgger-stage checkpoint; the warp backend has no QP teacher (resume the hand-over's "
+            "handover.pt, or a checkpoint past it)"
+        )
+    if runner.config.backend == "warp" and runner.config.teacher and runner.config.teacher_config.bc_coef > 0:
+        raise ValueError("--backend warp has no QP teacher for kickstarting's labels (bc_coef > 0)")
     runner.model.load_state_dict(ckpt["model"])
     runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
     runner.ppo.lr = float(ckpt["lr"])

@@ -182,6 +182,9 @@ class TorchTrackingEnv:
             "fell": fell,
         }
 
+    def set_labelling(self, on: bool) -> None:
+        """No QP labels here (``TrackingEnv``'s interface): a warp run's PPO stage has none."""
+
     # ------------------------------------------------------------------ episodes
     @property
     def start_probabilities(self) -> np.ndarray:

@@ -129,7 +129,8 @@ class Runner:
             reward_off=tuple(config.reward_off),
             penalty_alpha_max=config.penalty_alpha_max,
             actor_obs=config.actor_obs,
-            teacher=config.teacher == "qp",
+            # on the warp backend the PPO stage runs without the host QPs (resumed past the hand-over)
+            teacher=config.teacher == "qp" and config.backend != "warp",
             teacher_motion=config.teacher_motion,
             adaptive_sampling=AdaptiveSamplingConfig() if config.adaptive_sampling else None,
             backend=config.backend,

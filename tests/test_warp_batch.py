@@ -214,3 +214,32 @@ def test_a_tiny_warp_training_runs_end_to_end(tmp_path):
     assert all(np.isfinite(float(r["value_loss"])) for r in rows)
     assert rows[-1]["eval/elr"] != ""  # evaluated in the host MuJoCo, as every run
     assert (tmp_path / "model.pt").exists() and runner.env.physics.physics_seconds > 0
+
+
+def test_dagger_on_the_host_then_ppo_on_the_warp_device(tmp_path):
+    """The QP teacher's DAgger runs with the default backend; a copy of its folder resumed from
+    ``handover.pt`` with ``--backend warp`` goes on with PPO on the torch env."""
+    import shutil
+
+    import torch
+
+    from rl.__main__ import train_main
+
+    tiny = "--envs 2 --steps-per-env 24 --teacher-samples 96 --eval-every 0 --rerate-top 0 --critic-warmup 1"
+    run, branch = tmp_path / "dagger", tmp_path / "ppo_on_warp"
+    argv = ["slow_squat", "--teacher", "qp", "--no-dr", *tiny.split(), "--seed", "3"]
+    assert train_main([*argv, "--steps", "144", "--out", str(run)]) == 0
+    shutil.copytree(run, branch)
+    shutil.copy(branch / "handover.pt", branch / "model.pt")
+    handover = torch.load(branch / "model.pt", weights_only=True)
+    warp = ["--backend", "warp", "--device", "cpu", "--envs", "3"]
+    assert train_main([*argv, *warp, "--steps", "240", "--resume", str(branch), "--reseed", "1"]) == 0
+    after = torch.load(branch / "model.pt", weights_only=True)
+    assert after["total_steps"] > handover["total_steps"] and after["phase"] == "ppo"
+    assert any(
+        not torch.equal(after["model"][k], handover["model"][k])
+        for k in after["model"]
+        if k.startswith("actor")
+    )
+    with pytest.raises(SystemExit):  # a teacher run cannot start on the warp backend
+        train_main([*argv, *warp, "--steps", "48", "--out", str(tmp_path / "refused")])
