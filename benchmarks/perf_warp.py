@@ -64,6 +64,8 @@ def measure_warp(
         row["period"] = n * steps / _timed(physics.run_period, steps, sync)
         if physics.device.is_cuda:
             graphed = WarpPhysics(host, n, device, graph=True)
+            for name in ("qpos", "qvel"):  # the env's worlds' states, standing where they reset
+                graphed.torch_views()[name][:] = env.views[name]
             row["period_graph"] = n * steps / _timed(graphed.run_period, steps, sync)
         actions = torch.randn((steps + 1, n, env.cfg.num_dof), device=env.device) * 0.3
         count = iter(range(steps + 1))
