@@ -51,21 +51,36 @@ def measure_warp(
     for n in world_counts:
         env = TorchTrackingEnv(motion, EnvConfig(num_envs=n, backend="warp", device=device))
         env.reset()
-        physics = env.physics
-        sync = wp.synchronize_device if physics.device.is_cuda else (lambda *_: None)
-        row: dict = {"worlds": n, "device": device, "substeps": physics.substeps}
+        cuda = env.physics.device
 
-        def bare(physics=physics):
+        def sync(device=cuda):
+            if device.is_cuda:
+                wp.synchronize_device(device)
+
+        row: dict = {"worlds": n, "device": device, "substeps": env.physics.substeps}
+
+        def copy_of_env(graph: bool, env=env, n=n) -> WarpPhysics:
+            """Worlds as the env's after its reset (states, physical rows, gains), held by PD
+            on the default pose."""
+            physics = WarpPhysics(host, n, device, graph=graph)
+            views, source = physics.torch_views(), env.views
+            for name, view in views.items():
+                view[:] = source[name]
+            views["target"][:] = env.default_dof_pos
+            return physics
+
+        plain = copy_of_env(graph=False)
+
+        def bare(physics=plain):
             with wp.ScopedDevice(physics.device):
                 for _ in range(physics.substeps):
                     mjw.step(physics.model, physics.data)
 
         row["bare"] = n * steps / _timed(bare, steps, sync)
-        row["period"] = n * steps / _timed(physics.run_period, steps, sync)
-        if physics.device.is_cuda:
-            graphed = WarpPhysics(host, n, device, graph=True)
-            for name in ("qpos", "qvel"):  # the env's worlds' states, standing where they reset
-                graphed.torch_views()[name][:] = env.views[name]
+        row["period"] = n * steps / _timed(copy_of_env(graph=False).run_period, steps, sync)
+        if cuda.is_cuda:
+            graphed = copy_of_env(graph=True)
+            graphed.run_period()  # the warm-up period outside the capture
             row["period_graph"] = n * steps / _timed(graphed.run_period, steps, sync)
         actions = torch.randn((steps + 1, n, env.cfg.num_dof), device=env.device) * 0.3
         count = iter(range(steps + 1))

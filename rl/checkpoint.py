@@ -58,6 +58,9 @@ def save(runner: Runner, path: Path | None = None) -> Path:
 def rng_states(runner: Runner) -> dict:
     """The random streams a resumed run continues (the env's where it runs in-process)."""
     states = {"train": runner.rng.bit_generator.state, "torch": torch.get_rng_state()}
+    device = getattr(runner.env, "device", None)
+    if device is not None and device.type == "cuda":  # PPO's action noise on the device
+        states["cuda"] = torch.cuda.get_rng_state(device)
     env_rng = getattr(runner.env, "rng", None)
     if env_rng is not None:
         states["env"] = env_rng.bit_generator.state
@@ -73,6 +76,9 @@ def start_sampler_record(runner: Runner) -> dict:
 def set_rng_states(runner: Runner, states: dict) -> None:
     runner.rng.bit_generator.state = states["train"]
     torch.set_rng_state(states["torch"])
+    device = getattr(runner.env, "device", None)
+    if "cuda" in states and device is not None and device.type == "cuda":
+        torch.cuda.set_rng_state(states["cuda"], device)
     if "env" in states and getattr(runner.env, "rng", None) is not None:
         runner.env.rng.bit_generator.state = states["env"]
 
@@ -83,9 +89,12 @@ def reseed(runner: Runner, seed: int) -> None:
     fresh run of ``seed`` seeds them. Two resumes of one checkpoint with different seeds are
     two branches of the same policy (a hand-over's ``handover.pt``)."""
     runner.rng.bit_generator.state = np.random.default_rng(seed + 1).bit_generator.state
-    torch.manual_seed(seed)
+    torch.manual_seed(seed)  # every device's generator
     if getattr(runner.env, "rng", None) is not None:
         runner.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+    env_reseed = getattr(runner.env, "reseed", None)  # rl.torch_env: its DR bank and noise seeds
+    if env_reseed is not None:
+        env_reseed(seed)
 
 
 def base_qp_record(runner: Runner) -> str:
@@ -121,7 +130,7 @@ def load(runner: Runner, path: Path) -> None:
     ckpt = read_checkpoint(path)
     check_robot(str(ckpt.get("robot", "g1")), str(path))
     check_same_rewards(runner, json.loads(ckpt["config"]), path)
-    if runner.config.backend == "warp" and runner.config.teacher and str(ckpt.get("phase")) == "dagger":
+    if runner.config.backend == "warp" and str(ckpt.get("phase")) == "dagger":
         raise ValueError(
             f"{path}: a DAgger-stage checkpoint; the warp backend has no QP teacher (resume the hand-over's "
             "handover.pt, or a checkpoint past it)"

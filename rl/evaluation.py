@@ -133,8 +133,11 @@ class Evaluation:
         from rl.policy import PolicyController
 
         runner = self.runner
+        model = runner.model
+        if next(model.parameters()).device.type != "cpu":  # PPO on a device (--backend warp)
+            model = copy.deepcopy(model).cpu()  # the host rollouts feed one observation at a time
         controller = PolicyController.from_model(
-            runner.model, asdict(runner.config), checkpoint.base_qp_record(runner)
+            model, asdict(runner.config), checkpoint.base_qp_record(runner)
         )
         seeds = range(EVAL_SEED, EVAL_SEED + max(runner.config.eval_seeds, 1))
         row = self.measure(controller, seeds, prefix, randomised_always=False)

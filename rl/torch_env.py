@@ -85,15 +85,9 @@ class TorchTrackingEnv:
         self.term_scale = torch.as_tensor(R.term_scale(c.reward_off), dtype=torch.float32, device=dev)
         self.curricula = R.Curricula.for_envs(c.num_envs, c.penalty_alpha_max)
         self._prepare_reference(host)
-        dr = c.domain_randomization
-        configs = (
-            [dr.sample(self.rng, self.ref.duration) for _ in range(c.dr_bank)] if dr else [WorldConfig()]
-        )
-        self.bank = DomainBank(host, configs, dev)
+        self._host = host
+        self._draw_bank(c.seed)
         n, j = c.num_envs, cfg.num_dof
-        # noise seeds come from their own generator: the env's draws (starts, bank entries) stay
-        # those of TrackingEnv for the same seed
-        self.seed_rng = np.random.default_rng([c.seed, 1])
         picks = self.rng.integers(self.bank.size, size=n) if self.bank.size > 1 else np.zeros(n, dtype=int)
         self.bank_index = torch.as_tensor(picks, device=dev)
         self.frame = torch.zeros(n, dtype=torch.long, device=dev)
@@ -181,6 +175,23 @@ class TorchTrackingEnv:
             "torque": sensors[:, layout.torque].clone(),
             "fell": fell,
         }
+
+    def _draw_bank(self, seed: int) -> None:
+        """The DR bank from the env's generator, and the noise seeds' own generator (without DR
+        the start draws are then TrackingEnv's for the same seed)."""
+        c, dr = self.config, self.config.domain_randomization
+        configs = (
+            [dr.sample(self.rng, self.ref.duration) for _ in range(c.dr_bank)] if dr else [WorldConfig()]
+        )
+        self.bank = DomainBank(self._host, configs, self.device)
+        self.seed_rng = np.random.default_rng([seed, 1])
+
+    def reseed(self, seed: int) -> None:
+        """New random streams for a resumed run (``rl.checkpoint.reseed``, which has reseeded
+        ``rng``): a new DR bank and noise seeds; the worlds draw from them at their next reset."""
+        self._draw_bank(seed)
+        picks = self.rng.integers(self.bank.size, size=self.config.num_envs) if self.bank.size > 1 else 0
+        self.bank_index[:] = torch.as_tensor(picks, device=self.device)
 
     def set_labelling(self, on: bool) -> None:
         """No QP labels here (``TrackingEnv``'s interface): a warp run's PPO stage has none."""

@@ -214,8 +214,11 @@ class WarpPhysics:
             self._actuators = wp.array(world.actuator_idx.astype(np.int32), dtype=int)
             self._dofs = wp.array(world.dof_idx.astype(np.int32), dtype=int)
         self._pelvis = int(world.pelvis_id)
-        self._graph, self._warm = None, False
+        self._graphs: dict = {}  # the captured period and forward (CUDA)
+        self._warm: set[str] = set()  # launched once outside a capture
         self._use_graph = bool(graph) and self.device.is_cuda
+        self._capture_stream = wp.Stream(self.device) if self._use_graph else None
+        self._torch_stream = None
         self.physics_seconds = 0.0
 
     def write_rows(self, i: int, rows: dict[str, np.ndarray]) -> None:
@@ -234,30 +237,37 @@ class WarpPhysics:
         _assign_row(self.data.time, i, np.array(data.time))
 
     def run_period(self) -> None:
-        """One control period on the device from the targets already in ``target``. On a
-        CUDA device the first period runs as is (it loads mujoco_warp's kernels), the second
-        is captured as a graph and every later one replays it; all on torch's current stream,
-        so tensors written through ``torch_views`` are ordered with the kernels."""
-        wp = self.wp
+        """One control period on the device from the targets already in ``target``.
+
+        On a CUDA device: launched on torch's current stream, so tensors written through
+        ``torch_views`` are ordered with the kernels; the first period runs as is (it loads
+        mujoco_warp's kernels), the second is captured as a graph on a stream of warp's own (a
+        capture cannot run on torch's default stream) and every later one replays it on torch's.
+        ``physics_seconds`` then counts the launches, not the device's work."""
         start = time.perf_counter()
-        with self.scope():
-            if not self._use_graph or not self._warm:
-                self._period_kernels()
-                self._warm = True
-            else:
-                if self._graph is None:
-                    with wp.ScopedCapture() as capture:
-                        self._period_kernels()
-                    self._graph = capture.graph
-                wp.capture_launch(self._graph)
+        self._launch("period", self._period_kernels)
         self.physics_seconds += time.perf_counter() - start
 
     def forward(self) -> None:
-        """``mj_forward`` of every world (the read-out at the current state)."""
-        with self.scope():
-            self.mjw.forward(self.model, self.data)
+        """``mj_forward`` of every world (the read-out at the current state); captured as a
+        graph on CUDA as the period is (outside one, mujoco_warp's conditional loops wait on
+        the host)."""
+        self._launch("forward", lambda: self.mjw.forward(self.model, self.data))
 
-    def scope(self):
+    def _launch(self, name: str, kernels) -> None:
+        wp = self.wp
+        with self._scope():
+            if not self._use_graph or name not in self._warm:
+                kernels()
+                self._warm.add(name)
+                return
+            if name not in self._graphs:
+                with wp.ScopedStream(self._capture_stream), wp.ScopedCapture() as capture:
+                    kernels()
+                self._graphs[name] = capture.graph
+            wp.capture_launch(self._graphs[name])
+
+    def _scope(self):
         """The device, and on CUDA torch's current stream, for warp's launches."""
         import contextlib
 
@@ -266,10 +276,10 @@ class WarpPhysics:
         if self.device.is_cuda:
             import torch
 
-            stream = self.wp.stream_from_torch(
-                torch.cuda.current_stream(torch.device(f"cuda:{self.device.ordinal}"))
-            )
-            stack.enter_context(self.wp.ScopedStream(stream))
+            current = torch.cuda.current_stream(torch.device(f"cuda:{self.device.ordinal}"))
+            if self._torch_stream is None or self._torch_stream[0] != current.cuda_stream:
+                self._torch_stream = (current.cuda_stream, self.wp.stream_from_torch(current))
+            stack.enter_context(self.wp.ScopedStream(self._torch_stream[1]))
         return stack
 
     def _period_kernels(self) -> None:

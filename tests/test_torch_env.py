@@ -175,3 +175,7 @@ def test_domain_randomisation_draws_each_reset_from_the_bank():
     assert len(set(env.bank.physical[:, 0].tolist())) == 16  # the bank's frictions differ
     env._reset_envs(torch.arange(4))
     assert not torch.equal(env.bank_index, picks)  # a reset draws again
+    before = env.bank.physical.clone()
+    env.rng.bit_generator.state = np.random.default_rng(9).bit_generator.state  # as rl.checkpoint.reseed
+    env.reseed(9)
+    assert not torch.equal(env.bank.physical, before)  # a reseeded branch draws another bank
