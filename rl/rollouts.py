@@ -72,24 +72,22 @@ def ppo_rollouts(runner: Runner, obs: np.ndarray, critic: np.ndarray):
             buf[key].append(value)
         buf["logp"].append(dist.log_prob(action).sum(-1))
         buf["rewards"].append(torch.as_tensor(rewards))
-        buf["dones"].append(dones.float() if on_device else torch.from_numpy(dones.astype(np.float32)))
+        buf["dones"].append(torch.as_tensor(dones).float())
         episode_lengths += info["episode_steps"][dones].tolist()
         errors.append(info["errors"])
         obs, critic = next_obs, next_critic
     with torch.no_grad():
         last_values = model.value(torch.as_tensor(critic))
     stacked = {k: torch.stack(v) for k, v in buf.items()}
-    if on_device:
-        adv, ret = gae(
-            stacked["rewards"], stacked["values"], last_values, stacked["dones"],
-            runner.config.ppo.gamma, runner.config.ppo.lam,
-        )  # fmt: skip
-    else:
-        adv, ret = gae(
-            stacked["rewards"].numpy(), stacked["values"].numpy(), last_values.numpy(), stacked["dones"].numpy(),
-            runner.config.ppo.gamma, runner.config.ppo.lam,
-        )  # fmt: skip
-        adv, ret = torch.from_numpy(adv), torch.from_numpy(ret)
+    # on tensors, either device: the same float32 bits as on numpy arrays
+    adv, ret = gae(
+        stacked["rewards"],
+        stacked["values"],
+        last_values,
+        stacked["dones"],
+        runner.config.ppo.gamma,
+        runner.config.ppo.lam,
+    )
     flat = {k: v.reshape(steps * n, *v.shape[2:]) for k, v in stacked.items()}
     flat["advantages"] = adv.reshape(steps * n, -1).float()
     flat["returns"] = ret.reshape(steps * n, -1).float()

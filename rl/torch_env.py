@@ -25,6 +25,7 @@ from rl import rewards as R
 from rl.env import EnvConfig, reference_terms
 from rl.sampling import StartSampler
 from rl.spaces import PREVIEW_SECONDS, actor_obs_layout, critic_extra_size, proprio_size
+from robot import rotations
 from robot import rotations_torch as rt
 from robot.config import load_robot_config
 from robot.model import default_robot
@@ -121,8 +122,6 @@ class TorchTrackingEnv:
         quat = ref.root_quat / np.linalg.norm(ref.root_quat, axis=-1, keepdims=True)
         qpos = np.zeros((self.T, host.model.nq))
         qpos[:, :3], qpos[:, 3:7], qpos[:, host.qpos_idx] = ref.root_pos, quat, ref.dof_pos
-        from robot import rotations
-
         qvel = np.zeros((self.T, host.model.nv))
         qvel[:, :3] = terms["ref_root_lin_vel"]
         qvel[:, 3:6] = rotations.rotate_inverse(quat, terms["ref_root_ang_vel"])
@@ -234,13 +233,12 @@ class TorchTrackingEnv:
         v["qpos"][envs] = self.reset_qpos[k]
         v["qvel"][envs] = self.reset_qvel[k]
         # the reset worlds' read-out at their new state (World.reset's mj_forward); the others
-        # keep the read-out of the step they just made
-        keep = {name: v[name].clone() for name in ("sensordata", "qacc_warmstart")}
+        # keep the read-out of the step they just made (forward writes no other state we read)
+        sensors = v["sensordata"].clone()
         self.physics.forward()
         others = torch.ones(c.num_envs, dtype=torch.bool, device=self.device)
         others[envs] = False
-        for name, before in keep.items():
-            v[name][others] = before[others]
+        v["sensordata"][others] = sensors[others]
         self.frame[envs], self.episode_steps[envs] = k, 0
         self.last_action[envs] = 0.0
         self.air_time[envs], self.last_contact[envs] = 0.0, True
@@ -303,8 +301,8 @@ class TorchTrackingEnv:
         self.views["target"][:] = self.default_dof_pos + c.action_scale * a
         self.physics.run_period()
         self.physics.check_overflow()
-        self._state = s = dict(self.read_state())
-        s["body_vel"], s["body_ang_vel"] = s["body_lin_vel"], s["body_ang_vel"]
+        self._state = s = self.read_state()
+        s["body_vel"] = s["body_lin_vel"]  # the reward terms' name
         s["foot_vel_xy"] = s["body_vel"][:, self.feet_index, :2]
         contact = s["foot_contact"] | self.last_contact
         self.air_time += self.dt

@@ -12,7 +12,7 @@ once as a CUDA graph and replayed.
 The host-side worlds stay the source of truth for everything outside the period: the
 RL env resets and re-randomises a ``World`` as it does for ``WorldBatch`` and calls
 ``read(i)``, which copies that world's state and physical parameters into row ``i``.
-``torch_views`` gives zero-copy torch tensors of the device arrays for a torch env.
+``WarpPhysics.torch_views`` gives zero-copy torch tensors of the device arrays (``rl.torch_env``).
 
 Needs the ``gpu`` extra (``pip install -e ".[gpu]"``: mujoco-warp, warp-lang).
 """
@@ -409,9 +409,6 @@ class WarpWorldBatch(WorldBatch):
         self._qpos[:] = d.qpos.numpy()
         self._qvel[:] = d.qvel.numpy()
         self._sensors[:] = d.sensordata.numpy()
-
-    def torch_views(self) -> dict:
-        return self.physics.torch_views()
 
 
 def _assign_row(array, i: int, value) -> None:
