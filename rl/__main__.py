@@ -226,6 +226,19 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "the DAgger clone never met the reward)",
     )
     flags.add(
+        "--rollback-window",
+        "rollback_window",
+        help="PPO-stage evaluations watched for a lost clip: where at most --rollback-share of the last N "
+        "finished it, the model and optimiser go back to the best kept candidate that did (top/); the "
+        "curricula go on (0: off)",
+    )
+    flags.add(
+        "--rollback-share",
+        "rollback_share",
+        help="with --rollback-window: the largest share of finished evaluations in the window that still "
+        "rolls back",
+    )
+    flags.add(
         "--adaptive-sampling",
         "adaptive_sampling",
         help="BeyondMimic's adaptive sampling: episodes start more often in the seconds of the clip where "
@@ -283,12 +296,15 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         ("--rerate-top", built.rerate_top, 0),
         ("--rerate-seeds", built.rerate_seeds, 1),
         ("--soup-top", built.soup_top, 0),
+        ("--rollback-window", built.rollback_window, 0),
         ("--threads", args.threads, 1),
     ):
         if value is not None and value < least:
             parser.error(f"{flag} {value}: at least {least}")
     if not 0.0 <= built.kl_anneal_from < 1.0:
         parser.error(f"--kl-anneal-from {built.kl_anneal_from}: a fraction of the budget in [0, 1)")
+    if not 0.0 <= built.rollback_share < 1.0:
+        parser.error(f"--rollback-share {built.rollback_share}: a fraction in [0, 1)")
     if built.desired_kl_final < 0:
         parser.error(f"--desired-kl-final {built.desired_kl_final}: at least 0 (0: off)")
     for flag, value in (("--minutes", built.minutes), ("--steps", built.max_steps)):

@@ -19,6 +19,14 @@ the average of the kept PPO-stage candidates' actor weights is one more candidat
 (``top/soup.pt``, ``write_soup``); ``soup_top`` K' keeps the K' best for it (the re-rating
 still rates the ``rerate_top`` best members), and ``best_soup`` makes it best.pt unless it rates
 below every member there.
+
+With ``rollback_window`` W a run that has lost what it had goes back to it: where at most
+``rollback_share`` of the last W PPO-stage evaluations finished the clip and a kept
+PPO-stage candidate did, the actor, critic, action std and optimiser state are that
+candidate's again (``roll_back``), while the curricula, sigma, random streams and counters
+go on. On Horse-stance_pose most runs lose the clip's first step for 5-30 minutes at a
+time (PPO finds a shuffle that scores better locally, docs/teacher.md); the kept
+candidates are from before, and the minutes after are spent away from them.
 """
 
 from __future__ import annotations
@@ -115,6 +123,8 @@ class Evaluation:
         self.longest_rollout = 0.0  # wall time of the longest evaluation rollout so far [s]
         # the kept candidates, best first: score, iteration, source, file and the METRICS
         self.top: list[dict] = []
+        self.finished: list[bool] = []  # the PPO-stage evaluations since the last rollback
+        self.rollbacks = 0
 
     @property
     def randomised(self) -> bool:
@@ -123,7 +133,8 @@ class Evaluation:
 
     def columns(self) -> list[str]:
         prefixes = ["eval/"] + (["eval_ema/"] if self.runner.config.actor_ema > 0 else [])
-        return [f"{prefix}{k}" for prefix in prefixes for k in METRICS] + ["best"]
+        rollback = ["rollback"] if self.runner.config.rollback_window > 0 else []
+        return [f"{prefix}{k}" for prefix in prefixes for k in METRICS] + ["best"] + rollback
 
     def evaluate(self, prefix: str = "eval/") -> dict[str, float]:
         """The model's deterministic actor on the clip from ``eval_seeds`` noise seeds in the
@@ -231,6 +242,37 @@ class Evaluation:
             else:
                 with self.actor_weights(actor):
                     checkpoint.save(runner, runner.out / "best.pt")
+        if runner.phase == "ppo" and runner.config.rollback_window > 0:
+            self.finished.append(float(row["eval/elr"]) >= 1.0)
+            restored = self.roll_back()
+            if restored is not None:
+                row["rollback"] = restored
+
+    def roll_back(self) -> int | None:
+        """Where at most ``rollback_share`` of the last ``rollback_window`` PPO-stage
+        evaluations finished the clip: the model and optimiser of the best kept PPO-stage
+        candidate that finished it, loaded in place; its iteration, or None (no rollback)."""
+        from rl.policy import read_checkpoint
+
+        runner, window = self.runner, self.runner.config.rollback_window
+        recent = self.finished[-window:]
+        if len(recent) < window or sum(recent) > runner.config.rollback_share * window:
+            return None
+        for entry in self.top:  # best first
+            if float(entry.get("elr") or 0.0) < 1.0:
+                continue
+            ckpt = read_checkpoint(self.top_folder / entry["file"])
+            if str(ckpt.get("phase")) != "ppo":
+                continue
+            runner.model.load_state_dict(ckpt["model"])
+            runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
+            runner.ppo.lr = float(ckpt["lr"])
+            if runner.ema_actor is not None:  # the average starts again from the restored actor
+                runner.ema_actor.load_state_dict(ckpt.get("actor_ema", runner.model.actor.state_dict()))
+            self.finished.clear()
+            self.rollbacks += 1
+            return int(entry["iteration"])
+        return None
 
     # ------------------------------------------------------------------ the final re-rating
     @property

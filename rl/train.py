@@ -78,6 +78,12 @@ class TrainConfig:
     # with a teacher: best.pt (and top/) only from evaluations after the hand-over to PPO. A reward
     # ablation needs it: the DAgger clone never met the reward, so it cannot stand for a variant
     best_from_ppo: bool = False
+    # > 0: when at most rollback_share of the last rollback_window PPO-stage evaluations
+    # finished the clip (nominal ELR 1), the actor, critic and optimiser go back to the best
+    # kept PPO-stage candidate that did (top/); the curricula, sigma and counters go on
+    # (rl.evaluation.Evaluation.roll_back). Off: PBHC, rsl_rl
+    rollback_window: int = 0
+    rollback_share: float = 0.05
     # BeyondMimic's adaptive sampling of episode starts (rl.sampling); off: PBHC's uniform RSI
     adaptive_sampling: bool = False
     # > 0: PPO's KL target falls geometrically from ppo.desired_kl to this over the budget from
@@ -359,5 +365,7 @@ class Runner:
                 f"{len(self.evaluation.top)} kept evaluations re-rated ({self.out / 'rerate.csv'})"
             )
         done = {"iteration": self.iteration, "total_steps": self.total_steps}
+        if c.rollback_window > 0:
+            done["rollbacks"] = self.evaluation.rollbacks
         (self.out / "finished.json").write_text(json.dumps(done))  # the budget was spent, not killed
         return path

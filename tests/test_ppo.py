@@ -1,6 +1,7 @@
 """PPO's update and what a run keeps: the std's and the critic's own learning rates, the actor
 weight average, evaluations and the re-rated best.pt, the anchor to labels, the curves."""
 
+import copy
 import csv
 
 import numpy as np
@@ -509,3 +510,92 @@ def test_the_kl_target_falls_geometrically_over_the_budgets_end_and_the_update_f
     assert [float(r["desired_kl"]) for r in rows] == pytest.approx(expected)
     assert runner.ppo.config.desired_kl == pytest.approx(expected[-1])
     assert runner.config.ppo.desired_kl == 0.01  # the recorded config keeps the starting target
+
+
+def test_a_run_that_lost_the_clip_rolls_back_to_its_best_kept_ppo_candidate(tmp_path, monkeypatch):
+    """``rollback_window`` W: where none (``rollback_share`` 0) of the last W PPO-stage
+    evaluations finished, the model, action std, optimiser state and learning rate become the
+    best kept PPO-stage candidate's that finished (not a better DAgger-stage one, not a later,
+    worse one), while the curricula and counters go on; the window then starts afresh. The
+    rollouts are designed figures keyed by the actor's last bias."""
+    import dataclasses
+
+    from rl.evaluation import Evaluation
+    from rl.train import Runner, TrainConfig
+
+    # marker -> (nominal ELR, E_mpbpe)
+    figures = {1.0: (1.0, 20.0), 2.0: (1.0, 25.0), 3.0: (1.0, 24.0), 5.0: (1.0, 30.0)}
+
+    def measure(self, controller, seeds, prefix, randomised_always):
+        marker = round(float(controller.model.actor[-1].bias.detach()[0]), 6)
+        elr, error = figures.get(marker, (0.4, 60.0))
+        return {f"{prefix}elr": elr, f"{prefix}E_mpbpe_mm": error, f"{prefix}E_g_mpbpe_mm": 2 * error}
+
+    monkeypatch.setattr(Evaluation, "measure", measure)
+    config = TrainConfig(
+        motion="slow_squat", num_envs=1, eval_seeds=1, dr=False, rerate_top=3, rerate_seeds=1,
+        rollback_window=4, rollback_share=0.0,
+    )  # fmt: skip
+    runner = Runner(config, tmp_path / "run")
+    assert "rollback" in runner.evaluation.columns()
+    model, ppo = runner.model, runner.ppo
+    saved = {}
+
+    def evaluate(iteration: int, marker: float, phase: str = "ppo") -> dict:
+        runner.iteration, runner.phase = iteration, phase
+        for p in model.parameters():  # one optimiser step on a made-up gradient: state to restore
+            p.grad = torch.full_like(p, 1e-3 * iteration)
+        ppo.optimizer.step()
+        with torch.no_grad():  # after the step, which moved every weight: the marker is evaluated
+            model.actor[-1].bias.fill_(marker)
+            model.log_std.fill_(-marker)
+        ppo.lr = 1e-4 * iteration
+        saved[iteration] = copy.deepcopy(ppo.optimizer.state_dict()["state"])
+        row = {}
+        runner.evaluation.evaluate_and_select(row)
+        return row
+
+    evaluate(1, 1.0, phase="dagger")  # the best figures, but the clone: never rolled back to
+    evaluate(2, 2.0)
+    evaluate(3, 3.0)  # the best PPO-stage candidate
+    for iteration, marker in ((4, 11.0), (5, 5.0), (6, 12.0), (7, 13.0), (8, 14.0)):
+        assert "rollback" not in evaluate(iteration, marker)  # a finish (5) in every window of 4
+    runner.env.curricula.alpha = 0.7
+    row = evaluate(9, 15.0)
+    assert row["rollback"] == 3 and runner.evaluation.rollbacks == 1
+    assert float(model.actor[-1].bias[0].detach()) == 3.0 and float(model.log_std[0].detach()) == -3.0
+    assert ppo.lr == pytest.approx(3e-4)
+    restored = ppo.optimizer.state_dict()["state"]
+    for key, state in saved[3].items():
+        assert torch.equal(restored[key]["exp_avg"], state["exp_avg"])
+        assert not torch.equal(saved[9][key]["exp_avg"], state["exp_avg"])
+    assert runner.env.curricula.alpha == 0.7 and runner.iteration == 9  # what goes on
+    # the window starts afresh: three more lost evaluations are not enough, the fourth is
+    assert all("rollback" not in evaluate(i, 20.0 + i) for i in (10, 11, 12))
+    assert evaluate(13, 33.0)["rollback"] == 3 and runner.evaluation.rollbacks == 2
+
+    # nothing from PPO that finished: no rollback (the DAgger clone's candidate is not one)
+    clone_only = Runner(config, tmp_path / "clone_only")
+    runner, model, ppo = clone_only, clone_only.model, clone_only.ppo
+    evaluate(1, 1.0, phase="dagger")
+    assert all("rollback" not in evaluate(i, 40.0 + i) for i in range(2, 8))
+    # off: no column, no rollback
+    runner = Runner(dataclasses.replace(config, rollback_window=0), tmp_path / "off")
+    model, ppo = runner.model, runner.ppo
+    assert "rollback" not in runner.evaluation.columns()
+    evaluate(1, 3.0)
+    assert all("rollback" not in evaluate(i, 50.0 + i) for i in range(2, 8))
+
+
+def test_rollback_flags_reach_the_config_and_bad_values_are_refused():
+    from rl.__main__ import parse_command_line
+
+    config, _ = parse_command_line(
+        ["slow_squat", "--steps", "10", "--rollback-window", "40", "--rollback-share", "0.1"]
+    )
+    assert (config.rollback_window, config.rollback_share) == (40, 0.1)
+    default, _ = parse_command_line(["slow_squat", "--steps", "10"])
+    assert default.rollback_window == 0
+    for bad in (["--rollback-window", "-1"], ["--rollback-share", "1.0"]):
+        with pytest.raises(SystemExit):
+            parse_command_line(["slow_squat", "--steps", "10", *bad])
