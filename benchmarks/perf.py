@@ -218,6 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="with --train: torch threads")
     parser.add_argument("--workers", type=int, default=1, help="with --train: env worker processes")
     parser.add_argument(
+        "--critic-bf16",
+        action="store_true",
+        help="with --train: time each layout also with the update's critic in bfloat16 (PPOConfig.critic_bf16), "
+        "in the same run, and print the ratios",
+    )
+    parser.add_argument(
         "--baseline-tree",
         type=Path,
         help="with --train: also time this source tree's training (e.g. a worktree of an old commit) "
@@ -245,15 +251,26 @@ def main(argv: list[str] | None = None) -> int:
             + "".join(f"{k:>10}" for k in keys)
             + f"{'samples/s':>11}{'raw phys':>10}{'ratio':>7}"
         )
-        for layout in args.train or ["8x96", "32x24"]:
+        float32 = None
+        for layout, bf16 in ((layout, bf16) for layout in args.train or ["8x96", "32x24"]
+                             for bf16 in ((False, True) if args.critic_bf16 and not args.teacher else (False,))):  # fmt: skip
             n, steps = (int(x) for x in layout.lower().split("x"))
-            t = measure_train(n, steps, threads=args.threads, teacher=args.teacher, workers=args.workers)
+            t = measure_train(
+                n, steps, threads=args.threads, teacher=args.teacher, workers=args.workers, critic_bf16=bf16
+            )
+            label = f"{layout} bf16" if bf16 else layout
             print(
-                f"{layout:<8}" + "".join(f"{t[k + '_us']:>10.0f}" for k in keys)
+                f"{label:<8}" + "".join(f"{t[k + '_us']:>10.0f}" for k in keys)
                 + f"{t['samples_per_s']:>11.0f}{t['raw_physics_steps_per_s']:>10.0f}{t['ratio_to_raw_physics']:>7.3f}"
             )  # fmt: skip
             last = t["samples_per_s"]
-            if "update_gflops" in t:
+            if bf16:
+                print(
+                    f"{'':<8}critic in bf16: {t['samples_per_s'] / float32['samples_per_s']:.2f}x the float32 "
+                    f"row's samples/s, its update {float32['update_us'] / t['update_us']:.2f}x as fast"
+                )
+            elif "update_gflops" in t:
+                float32 = t
                 print(
                     f"{'':<8}update: {t['update_flops_per_sample'] / 1e6:.1f} MFLOP a sample, run at "
                     f"{t['update_gflops']:.1f} GFLOP/s = {t['update_gflops'] / t['matmul_gflops']:.2f} of this "

@@ -23,24 +23,27 @@ def measure_train(
     threads: int = 1,
     teacher: bool = False,
     workers: int = 1,
+    critic_bf16: bool = False,
 ) -> dict:
     """One ``kungfubot train`` iteration split into its parts, microseconds per sample:
     physics (the worlds' ``mj_step``), env (the env's Python), inference (networks and
     buffers while collecting), teacher (QP labels, with ``teacher``), update (PPO, or the
     DAgger regression) and the rest (GAE, logging); and samples/s against raw physics on
     the same thread (bare ``mj_step``s of the same worlds). PBHC mode at Table 8 network
-    sizes unless ``teacher``. The first ``warmup`` iterations are not counted."""
+    sizes unless ``teacher``; ``critic_bf16``: the update's critic under bfloat16 autocast
+    (``PPOConfig.critic_bf16``). The first ``warmup`` iterations are not counted."""
     import tempfile
 
     import torch
 
     from rl import train as T
+    from rl.ppo import PPOConfig
 
     torch.set_num_threads(threads)
     config = T.TrainConfig(
         motion=motion_name, num_envs=num_envs, steps_per_env=steps_per_env, save_every=10**9,
         teacher="qp" if teacher else "", workers=workers,
-        teacher_config=T.TeacherConfig(minutes=1e9),
+        teacher_config=T.TeacherConfig(minutes=1e9), ppo=PPOConfig(critic_bf16=critic_bf16),
     )  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         runner = T.Runner(config, Path(tmp))

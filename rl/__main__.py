@@ -162,6 +162,12 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         help="the critic's own learning rate (0: it moves with the KL-adaptive rate, as rsl_rl)",
     )
     flags.add(
+        "--critic-bf16",
+        "ppo.critic_bf16",
+        help="the PPO update's critic passes in bfloat16 (autocast; weights, Adam and loss in float32): "
+        "~1.2x training samples/s on CPUs with AVX512-BF16",
+    )
+    flags.add(
         "--bc-coef",
         "teacher_config.bc_coef",
         help="after DAgger, keep the QP labelling and add this times the squared distance to its labels "

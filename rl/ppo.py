@@ -42,6 +42,12 @@ class PPOConfig:
     # > 0: the critic's own (fixed) Adam rate, outside the KL-adaptive one, which is the actor's
     # trust region and after a hand-over holds the critic near 1e-6 too (docs/teacher.md)
     critic_lr: float = 0.0
+    # the critic's forward and backward passes in the update under bfloat16 autocast (weights,
+    # Adam and the loss stay float32; the collection's values too): the critic is ~70 % of the
+    # update's arithmetic, and bf16 matrix multiplies run ~3x float32's on CPUs with AVX512-BF16
+    # (kungfubot perf --train --critic-bf16). The actor stays float32: its log-probabilities
+    # feed the PPO ratio, which bf16's 8-bit mantissa would make noise
+    critic_bf16: bool = False
     zero_action_init: bool = False  # last actor layer at zero: the first policy's mean is 0
     actor_hidden: tuple[int, ...] = (512, 256, 128)
     critic_hidden: tuple[int, ...] = (768, 512, 128)
@@ -168,6 +174,15 @@ class PPO:
         self.optimizer = torch.optim.Adam(groups, lr=config.lr, foreach=True)
         self.lr = config.lr
 
+    def values(self, critic_obs: torch.Tensor) -> torch.Tensor:
+        """The critic's heads on normalised observations, in float32 (``critic_bf16``:
+        computed under bfloat16 autocast)."""
+        if not self.config.critic_bf16:
+            return self.model.value_normalized(critic_obs)
+        with torch.autocast(critic_obs.device.type, dtype=torch.bfloat16):
+            values = self.model.value_normalized(critic_obs)
+        return values.float()
+
     def update(
         self,
         batch: dict[str, torch.Tensor],
@@ -203,7 +218,7 @@ class PPO:
                 ratio = torch.exp(logp - batch["logp"][idx])
                 a = adv[idx]
                 policy_loss = -torch.min(ratio * a, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * a).mean()
-                values = model.value_normalized(batch["critic_obs"][idx])
+                values = self.values(batch["critic_obs"][idx])
                 old = batch["values"][idx]
                 clipped = old + torch.clamp(values - old, -c.clip, c.clip)
                 ret = batch["returns"][idx]

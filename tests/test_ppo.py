@@ -599,3 +599,48 @@ def test_rollback_flags_reach_the_config_and_bad_values_are_refused():
     for bad in (["--rollback-window", "-1"], ["--rollback-share", "1.0"]):
         with pytest.raises(SystemExit):
             parse_command_line(["slow_squat", "--steps", "10", *bad])
+
+
+def test_a_bf16_critic_fits_the_values_as_the_float32_one_and_leaves_the_actor_in_float32():
+    """``PPOConfig.critic_bf16``: at Table 8 sizes the critic's heads under bfloat16 autocast
+    are the float32 ones to within bf16's rounding, come back as float32, and critic-only PPO
+    updates from the same start fit a smooth value target as far as float32's do; the actor's
+    distribution (the PPO ratio's) stays float32."""
+    from rl.ppo import PPO, ActorCritic, PPOConfig
+
+    torch.manual_seed(0)
+    n, obs_dim, critic_dim, heads = 512, 64, 96, 21
+    critic_obs = torch.randn(n, critic_dim)
+    mixing = torch.randn(critic_dim, heads) / critic_dim**0.5
+    returns = torch.sin(2.0 * critic_obs @ mixing)  # a smooth target per head
+    start = ActorCritic(obs_dim, critic_dim, 23, heads, PPOConfig())
+    fits = {}
+    for bf16 in (False, True):
+        model = copy.deepcopy(start)
+        ppo = PPO(model, PPOConfig(critic_bf16=bf16, lr=1e-3))
+        values = ppo.values(critic_obs)
+        assert values.dtype == torch.float32
+        if bf16:
+            reference = start.value_normalized(critic_obs).detach()
+            scale = float(reference.abs().max())
+            assert float((values.detach() - reference).abs().max()) < 0.02 * scale
+            assert float((values.detach() - reference).abs().max()) > 0.0  # it did run in bf16
+        obs = torch.randn(n, obs_dim)
+        with torch.no_grad():
+            dist = model.distribution_normalized(obs)
+            actions = dist.sample()
+        assert dist.mean.dtype == torch.float32
+        losses = []
+        for _ in range(12):
+            with torch.no_grad():
+                current = ppo.values(critic_obs)
+            losses.append(float(((current - returns) ** 2).sum(-1).mean()))
+            batch = {
+                "obs": obs, "critic_obs": critic_obs, "actions": actions,
+                "logp": dist.log_prob(actions).sum(-1), "values": current, "returns": returns,
+                "advantages": torch.randn(n, heads), "mu": dist.mean, "sigma": dist.stddev,
+            }  # fmt: skip
+            ppo.update(batch, actor=False)
+        fits[bf16] = losses
+    assert fits[False][-1] < 0.3 * fits[False][0]  # the target is learnable in this many steps
+    assert fits[True][-1] < 1.15 * fits[False][-1]
