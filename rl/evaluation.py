@@ -24,7 +24,7 @@ With ``rollback_window`` W a run that has lost what it had goes back to it: wher
 ``rollback_share`` of the last W PPO-stage evaluations finished the clip and a kept
 PPO-stage candidate did, the actor, critic, action std and optimiser state are that
 candidate's again (``roll_back``), while the curricula, sigma, random streams and counters
-go on. On Horse-stance_pose most runs lose the clip's first step for 5-30 minutes at a
+go on. The window is not saved: a resumed run starts it afresh. On Horse-stance_pose most runs lose the clip's first step for 5-30 minutes at a
 time (PPO finds a shuffle that scores better locally, docs/teacher.md); the kept
 candidates are from before, and the minutes after are spent away from them.
 """
