@@ -251,9 +251,10 @@ def main(argv: list[str] | None = None) -> int:
             + "".join(f"{k:>10}" for k in keys)
             + f"{'samples/s':>11}{'raw phys':>10}{'ratio':>7}"
         )
+        precisions = (False, True) if args.critic_bf16 and not args.teacher else (False,)
+        runs = [(layout, bf16) for layout in args.train or ["8x96", "32x24"] for bf16 in precisions]
         float32 = None
-        for layout, bf16 in ((layout, bf16) for layout in args.train or ["8x96", "32x24"]
-                             for bf16 in ((False, True) if args.critic_bf16 and not args.teacher else (False,))):  # fmt: skip
+        for layout, bf16 in runs:
             n, steps = (int(x) for x in layout.lower().split("x"))
             t = measure_train(
                 n, steps, threads=args.threads, teacher=args.teacher, workers=args.workers, critic_bf16=bf16

@@ -165,7 +165,7 @@ def parse_command_line(argv: list[str] | None = None) -> tuple[TrainConfig, argp
         "--critic-bf16",
         "ppo.critic_bf16",
         help="the PPO update's critic passes in bfloat16 (autocast; weights, Adam and loss in float32): "
-        "~1.2x training samples/s on CPUs with AVX512-BF16",
+        "faster on CPUs with AVX512-BF16 (docs/performance.md)",
     )
     flags.add(
         "--bc-coef",

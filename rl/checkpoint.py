@@ -124,6 +124,15 @@ def check_same_rewards(runner: Runner, recorded: dict, path: Path) -> None:
             )
 
 
+def restore_weights(runner: Runner, ckpt: dict) -> None:
+    """A checkpoint's networks (actor, critic, action std, normalisers), Adam state and
+    learning rate into the runner, in place: what ``load`` and a rollback
+    (``rl.evaluation.Evaluation.roll_back``) both restore."""
+    runner.model.load_state_dict(ckpt["model"])
+    runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
+    runner.ppo.lr = float(ckpt["lr"])
+
+
 def load(runner: Runner, path: Path) -> None:
     from rl.policy import check_robot, read_checkpoint
 
@@ -137,9 +146,7 @@ def load(runner: Runner, path: Path) -> None:
         )
     if runner.config.backend == "warp" and runner.config.teacher and runner.config.teacher_config.bc_coef > 0:
         raise ValueError("--backend warp has no QP teacher for kickstarting's labels (bc_coef > 0)")
-    runner.model.load_state_dict(ckpt["model"])
-    runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
-    runner.ppo.lr = float(ckpt["lr"])
+    restore_weights(runner, ckpt)
     runner.iteration, runner.total_steps = int(ckpt["iteration"]), int(ckpt["total_steps"])
     runner.env.sigma.load_state_dict(ckpt["sigma"])
     runner.env.curricula.load_state_dict(ckpt["curricula"])

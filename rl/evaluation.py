@@ -24,9 +24,10 @@ With ``rollback_window`` W a run that has lost what it had goes back to it: wher
 ``rollback_share`` of the last W PPO-stage evaluations finished the clip and a kept
 PPO-stage candidate did, the actor, critic, action std and optimiser state are that
 candidate's again (``roll_back``), while the curricula, sigma, random streams and counters
-go on. The window is not saved: a resumed run starts it afresh. On Horse-stance_pose most runs lose the clip's first step for 5-30 minutes at a
-time (PPO finds a shuffle that scores better locally, docs/teacher.md); the kept
-candidates are from before, and the minutes after are spent away from them.
+go on. The window is not saved: a resumed run starts it afresh. On Horse-stance_pose most
+runs lose the clip's first step for 5-30 minutes at a time (PPO finds a shuffle that scores
+better locally, docs/teacher.md); the kept candidates are from before, and the minutes
+after are spent away from them.
 """
 
 from __future__ import annotations
@@ -264,9 +265,7 @@ class Evaluation:
             ckpt = read_checkpoint(self.top_folder / entry["file"])
             if str(ckpt.get("phase")) != "ppo":
                 continue
-            runner.model.load_state_dict(ckpt["model"])
-            runner.ppo.optimizer.load_state_dict(ckpt["optimizer"])
-            runner.ppo.lr = float(ckpt["lr"])
+            checkpoint.restore_weights(runner, ckpt)
             if runner.ema_actor is not None:  # the average starts again from the restored actor
                 runner.ema_actor.load_state_dict(ckpt.get("actor_ema", runner.model.actor.state_dict()))
             self.finished.clear()
